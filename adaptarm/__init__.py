@@ -1,0 +1,39 @@
+"""adaptarm: a simulated autonomous, adaptive robot arm.
+
+The import package ``adaptarm`` has one subpackage per layer, each a top-level folder of the
+repository: :mod:`adaptarm.models` (robot and object catalog) ← :mod:`adaptarm.sim` (MuJoCo world)
+and :mod:`adaptarm.perception` ← :mod:`adaptarm.controller` ← :mod:`adaptarm.policies` ←
+:mod:`adaptarm.benchmarks`, the Python API and the CLI. Imports go one way.
+"""
+
+import os as _os
+
+# MuJoCo picks its OpenGL backend when it is first imported. Headless EGL (Mesa's software
+# rasteriser on CI) is the default here; a user may still choose `glfw` or `osmesa` explicitly.
+_os.environ.setdefault("MUJOCO_GL", "egl")
+_os.environ.setdefault("PYOPENGL_PLATFORM", _os.environ["MUJOCO_GL"])
+
+from adaptarm.errors import (  # noqa: E402  (the environment must be set first)
+    AdaptarmError,
+    ConfigError,
+    InfeasibleTask,
+    NoSolutionFound,
+    PerceptionError,
+    RenderError,
+    SafetyViolation,
+    SimulationError,
+)
+
+__version__ = "0.1.0"
+
+__all__ = [
+    "AdaptarmError",
+    "ConfigError",
+    "InfeasibleTask",
+    "NoSolutionFound",
+    "PerceptionError",
+    "RenderError",
+    "SafetyViolation",
+    "SimulationError",
+    "__version__",
+]

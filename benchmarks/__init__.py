@@ -1,0 +1,1 @@
+"""Benchmarks: scripts that time one core after warm-up and print JSON and a table."""

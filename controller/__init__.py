@@ -1,0 +1,1 @@
+"""Control: MPC, IK, grip force, trajectory smoothing, planning, safety, supervision."""

@@ -1,0 +1,1 @@
+"""Robot and object models: the Panda in Pinocchio and MuJoCo, its limits, the object catalog."""

@@ -1,0 +1,1 @@
+"""Perception: camera images to detections, classes and poses."""

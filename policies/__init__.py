@@ -1,0 +1,1 @@
+"""Policies: the Gymnasium environment over the closed loop, residual SAC, training."""

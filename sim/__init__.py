@@ -1,0 +1,1 @@
+"""The MuJoCo world: scene, scenarios, sensors, rendering and derived events."""
