@@ -1,0 +1,23 @@
+"""Shared fixtures: heavy models are built once per session."""
+
+from __future__ import annotations
+
+import os
+
+os.environ.setdefault("MUJOCO_GL", "egl")
+
+import mujoco  # noqa: E402
+import pinocchio as pin  # noqa: E402
+import pytest  # noqa: E402
+
+from adaptarm.models.robot import build_pinocchio_model, build_robot_model  # noqa: E402
+
+
+@pytest.fixture(scope="session")
+def pin_model() -> pin.Model:
+    return build_pinocchio_model()
+
+
+@pytest.fixture(scope="session")
+def mj_model() -> mujoco.MjModel:
+    return build_robot_model()
