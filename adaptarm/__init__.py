@@ -13,7 +13,8 @@ import os as _os
 _os.environ.setdefault("MUJOCO_GL", "egl")
 _os.environ.setdefault("PYOPENGL_PLATFORM", _os.environ["MUJOCO_GL"])
 
-from adaptarm.errors import (  # noqa: E402  (the environment must be set first)
+# The environment must be set before anything imports mujoco.
+from adaptarm.errors import (
     AdaptarmError,
     ConfigError,
     InfeasibleTask,

@@ -60,7 +60,8 @@ class RenderError(AdaptarmError, RuntimeError):
     """Offscreen rendering is not available or failed."""
 
 
-class NoSolutionFound(AdaptarmError, RuntimeError):  # noqa: N818  (name as in qpsolvers / mink)
+class NoSolutionFound(AdaptarmError, RuntimeError):
+    # Named as in qpsolvers and mink (not ...Error), so users of those recognise it.
     """A solver returned without a usable solution.
 
     Attributes:
@@ -74,7 +75,7 @@ class NoSolutionFound(AdaptarmError, RuntimeError):  # noqa: N818  (name as in q
         super().__init__(message)
 
 
-class InfeasibleTask(AdaptarmError):  # noqa: N818  (a report, not a crash)
+class InfeasibleTask(AdaptarmError):
     """A task cannot be done; carries a machine-readable code and a sentence with the numbers.
 
     Attributes:
@@ -90,5 +91,5 @@ class PerceptionError(AdaptarmError, RuntimeError):
     """Perception cannot produce an estimate it is confident in (with the reason)."""
 
 
-class SafetyViolation(AdaptarmError, RuntimeError):  # noqa: N818
+class SafetyViolation(AdaptarmError, RuntimeError):
     """A command or a measured state broke a safety limit (raised in strict mode)."""

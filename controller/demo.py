@@ -16,22 +16,23 @@ from pathlib import Path
 import cv2
 import numpy as np
 
+from adaptarm.controller.impedance import JointImpedance
+from adaptarm.controller.trajectory import JointPath
 from adaptarm.models import constants as C
-from adaptarm.models.robot import Q_READY
+from adaptarm.models.robot import Q_READY, Q_VIEW
 from adaptarm.sim.gripper import GripperCommand
 from adaptarm.sim.scenario import Scenario
 from adaptarm.sim.world import World
-from adaptarm.controller.impedance import JointImpedance
-from adaptarm.controller.trajectory import JointPath
 
-#: Joint targets of the scripted tour [rad]: ready, over the pick area, toward each side, back.
+#: Joint targets of the scripted tour [rad]: ready, over the pick area, toward each side, then
+#: the camera viewpoint so that the final overhead picture shows the table unobstructed.
 TOUR = np.array(
     [
         Q_READY,
         [0.0, 0.1, 0.0, -2.0, 0.0, 2.1, np.pi / 4],
         [0.9, -0.2, 0.0, -2.2, 0.0, 2.0, np.pi / 4],
         [-0.9, -0.2, 0.0, -2.2, 0.0, 2.0, np.pi / 4],
-        Q_READY,
+        Q_VIEW,
     ]
 )
 

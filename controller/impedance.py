@@ -1,4 +1,4 @@
-"""Joint-space impedance with model-based feed-forward: the inner loop at the physics rate.
+r"""Joint-space impedance with model-based feed-forward: the inner loop at the physics rate.
 
 .. math::
 
@@ -46,7 +46,9 @@ class ImpedanceConfig:
         for name in ("kp", "kd"):
             arr = np.array(getattr(self, name), dtype=np.float64)
             if arr.shape != (7,) or not np.all(np.isfinite(arr)) or np.any(arr < 0):
-                raise ConfigError("must be 7 finite gains ≥ 0", field=name, value=arr, allowed="≥ 0")
+                raise ConfigError(
+                    "must be 7 finite gains ≥ 0", field=name, value=arr, allowed="≥ 0"
+                )
             arr.setflags(write=False)
             object.__setattr__(self, name, arr)
 

@@ -81,9 +81,7 @@ class PandaLimits:
             arr.setflags(write=False)
             object.__setattr__(self, name, arr)
             if name != "q_min" and name != "q_max" and np.any(arr <= 0):
-                raise ConfigError(
-                    "must be strictly positive", field=name, value=arr, allowed="> 0"
-                )
+                raise ConfigError("must be strictly positive", field=name, value=arr, allowed="> 0")
         if np.any(self.q_min >= self.q_max):
             raise ConfigError(
                 "lower limits must lie below upper limits",

@@ -38,6 +38,9 @@ WORLD_CONTYPE, WORLD_CONAFFINITY = 1, 3
 #: A ready configuration: elbow up, hand pointing down over the table, fingers open.
 Q_READY: FloatArray = np.array([0.0, -0.6, 0.0, -2.4, 0.0, 1.8, np.pi / 4])
 Q_READY.setflags(write=False)
+#: Arm folded back, hand near the base: out of the overhead camera's view of the pick area.
+Q_VIEW: FloatArray = np.array([0.0, -1.4, 0.0, -2.9, 0.0, 1.6, np.pi / 4])
+Q_VIEW.setflags(write=False)
 
 
 def _vec7(*values: float) -> FloatArray:
@@ -63,7 +66,9 @@ class RobotConfig:
         limits: The published Panda limits (actuator ranges come from here).
     """
 
-    armature: FloatArray = field(default_factory=lambda: _vec7(0.1, 0.1, 0.1, 0.1, 0.05, 0.05, 0.05))
+    armature: FloatArray = field(
+        default_factory=lambda: _vec7(0.1, 0.1, 0.1, 0.1, 0.05, 0.05, 0.05)
+    )
     damping: FloatArray = field(default_factory=lambda: _vec7(*([0.5] * 7)))
     frictionloss: FloatArray = field(default_factory=lambda: _vec7(*([0.1] * 7)))
     finger_damping: float = 5.0  # [N s/m]

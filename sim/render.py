@@ -9,6 +9,7 @@ Segmentation images are available for grading and tests only.
 from __future__ import annotations
 
 import math
+import os
 from dataclasses import dataclass
 
 import mujoco
@@ -98,10 +99,20 @@ class Renderer:
     """
 
     def __init__(self, model: mujoco.MjModel, width: int, height: int) -> None:
-        if not (16 <= width <= model.vis.global_.offwidth and 16 <= height <= model.vis.global_.offheight):
+        if not (
+            16 <= width <= model.vis.global_.offwidth
+            and 16 <= height <= model.vis.global_.offheight
+        ):
             raise RenderError(
                 f"image size {width}×{height} px is outside [16, "
                 f"{model.vis.global_.offwidth}]×[16, {model.vis.global_.offheight}]"
+            )
+        wanted = os.environ.get("MUJOCO_GL", "")
+        chosen = getattr(mujoco.GLContext, "__module__", "")
+        if wanted and wanted not in chosen:
+            raise RenderError(
+                f"MUJOCO_GL is {wanted!r} but mujoco was imported before it was set and chose "
+                f"{chosen!r}; set MUJOCO_GL in the environment, or import adaptarm before mujoco"
             )
         try:
             self._renderer = mujoco.Renderer(model, height=height, width=width)

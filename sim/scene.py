@@ -236,8 +236,13 @@ def build_scene_spec(
         t = bin_spec.wall
         body = world.add_body(name=f"{C.BIN_PREFIX}{bin_spec.name}", pos=[bx, by, 0.0])
         rgba = (0.33, 0.5, 0.36, 1.0)
-        _add_static_box(body, f"{C.BIN_PREFIX}{bin_spec.name}_floor", (0, 0, 0.5 * t),
-                        (0.5 * ox, 0.5 * oy, 0.5 * t), rgba)
+        _add_static_box(
+            body,
+            f"{C.BIN_PREFIX}{bin_spec.name}_floor",
+            (0, 0, 0.5 * t),
+            (0.5 * ox, 0.5 * oy, 0.5 * t),
+            rgba,
+        )
         for k, (px, py, hx, hy) in enumerate(
             (
                 (0.5 * (ox - t), 0.0, 0.5 * t, 0.5 * oy),
@@ -246,8 +251,13 @@ def build_scene_spec(
                 (0.0, -0.5 * (oy - t), 0.5 * ox, 0.5 * t),
             )
         ):
-            _add_static_box(body, f"{C.BIN_PREFIX}{bin_spec.name}_wall{k}", (px, py, 0.5 * oz),
-                            (hx, hy, 0.5 * oz), rgba)
+            _add_static_box(
+                body,
+                f"{C.BIN_PREFIX}{bin_spec.name}_wall{k}",
+                (px, py, 0.5 * oz),
+                (hx, hy, 0.5 * oz),
+                rgba,
+            )
 
     for obstacle in scenario.obstacles:
         _add_static_box(
@@ -305,8 +315,12 @@ def build_scene_spec(
             material=mat_name,
             friction=[mu, TORSIONAL_FRICTION, 0.0001],
             condim=4,
-            # Higher priority than the pads: the contact takes the object's (material) friction.
+            # Higher priority than the pads: the contact takes the object's (material) friction
+            # and these stiffer-than-default contact parameters (≈ 1 mm of penetration under a
+            # 25 N squeeze instead of ≈ 2 mm; the time constant stays ≥ 2 physics steps).
             priority=1,
+            solref=[max(0.004, 2.0 * scenario.sim.timestep), 1.0],
+            solimp=[0.95, 0.99, 0.001, 0.5, 2.0],
             contype=WORLD_CONTYPE,
             conaffinity=WORLD_CONAFFINITY,
         )

@@ -27,7 +27,7 @@ from adaptarm.models.robot import Q_READY, RobotConfig
 from adaptarm.sim.gripper import GripperCommand, HandController
 from adaptarm.sim.render import CameraModel, Frame, Renderer, camera_model
 from adaptarm.sim.scenario import Scenario
-from adaptarm.sim.scene import SceneIndex, build_scene_spec, compile_scene, object_quat
+from adaptarm.sim.scene import build_scene_spec, compile_scene, object_quat
 
 FloatArray = npt.NDArray[np.float64]
 
@@ -41,6 +41,8 @@ _DIVERGENCE_IDS = np.array([int(w) for w in _DIVERGENCE_WARNINGS])
 #: An object is "held" when both pads touch it; "at rest" below these speeds.
 REST_SPEED = 0.01  # [m/s]
 REST_ANGULAR_SPEED = 0.1  # [rad/s]
+HOLD_STEPS = 20  # physics steps with both pads on an object before it counts as held
+LOSE_STEPS = 50  # physics steps with no pad on a held object before it counts as lost
 RANGE_MAX = 1.0  # [m] the rangefinder's reach; farther (or nothing) reads as RANGE_MAX
 
 
@@ -88,10 +90,12 @@ class ObjectState:
         position: Centre of mass position [m].
         quat: Orientation (w, x, y, z).
         linear_speed: Speed [m/s].
-        held: Both pads touch it now.
-        damaged: A robot contact once pressed it harder than its crush limit.
-        dropped: It fell from the hand while the hand was closing, or reached the floor.
-        peak_force: Largest robot contact normal force it has felt [N].
+        held: Both pads have touched it for HOLD_STEPS steps (and not left it for LOSE_STEPS).
+        damaged: A robot geom once pressed it harder than its crush limit (the normal forces
+            of all contact points between the object and that geom, summed).
+        dropped: It left a closed hand (no pad on it for LOSE_STEPS steps while the hand was
+            still closing), or it reached the floor.
+        peak_force: Largest normal force one robot geom has pressed it with [N].
         bin: Name of the bin it rests in, or None.
     """
 
@@ -108,6 +112,8 @@ class ObjectState:
 
 @dataclass
 class _ObjectFlags:
+    grip_steps: int = 0
+    free_steps: int = 0
     damaged: bool = False
     dropped: bool = False
     held: bool = False
@@ -334,7 +340,9 @@ class World:
         # MuJoCo's own checks flag NaN as well as huge values in qpos, qvel and qacc (and then
         # reset the state), so the counters are the complete test.
         number = self.data.warning.number
-        total = int(number[_DIVERGENCE_IDS[0]] + number[_DIVERGENCE_IDS[1]] + number[_DIVERGENCE_IDS[2]])
+        total = int(
+            number[_DIVERGENCE_IDS[0]] + number[_DIVERGENCE_IDS[1]] + number[_DIVERGENCE_IDS[2]]
+        )
         if total != self._warning_total:
             counts = number[_DIVERGENCE_IDS]
             bad = [
@@ -373,8 +381,9 @@ class World:
             return
         closing = self._grip_cmd.width < self._width() + 0.005
         any_held = False
+        pair_force: dict[int, float] = {}
         for k, flags in enumerate(self._flags):
-            force = 0.0
+            pair_force.clear()
             pads = [False, False]
             on_floor = False
             for i in touching.get(k, ()):
@@ -385,11 +394,13 @@ class World:
                 if not self._geom_is_robot[other]:
                     continue
                 mujoco.mj_contactForce(self.model, d, i, self._force_buf)
-                force = max(force, abs(float(self._force_buf[0])))
+                # A face-to-face contact is several contact points: sum them per robot geom.
+                pair_force[other] = pair_force.get(other, 0.0) + abs(float(self._force_buf[0]))
                 if other == self._pad_geoms[0]:
                     pads[0] = True
                 elif other == self._pad_geoms[1]:
                     pads[1] = True
+            force = max(pair_force.values(), default=0.0)
             flags.peak_force = max(flags.peak_force, force)
             if not flags.damaged and force > self._crush_limits[k]:
                 flags.damaged = True
@@ -400,14 +411,24 @@ class World:
                     force=force,
                     limit=float(self._crush_limits[k]),
                 )
-            held = pads[0] and pads[1]
-            lost = flags.held and not held and closing
-            if not flags.dropped and (lost or on_floor):
+            # Hysteresis, so that contact flicker while the fingers settle is no event: held
+            # after HOLD_STEPS steps with both pads on it, lost after LOSE_STEPS with neither.
+            if pads[0] and pads[1]:
+                flags.grip_steps += 1
+                flags.free_steps = 0
+            elif not (pads[0] or pads[1]):
+                flags.free_steps += 1
+                flags.grip_steps = 0
+            if not flags.held and flags.grip_steps >= HOLD_STEPS:
+                flags.held = True
+            lost = flags.held and flags.free_steps >= LOSE_STEPS
+            if lost:
+                flags.held = False
+            if not flags.dropped and ((lost and closing) or on_floor):
                 flags.dropped = True
                 self.counters.drop_events += 1
                 self._event("object_dropped", object=self.index.object_names[k])
-            flags.held = held
-            any_held |= held
+            any_held |= flags.held or flags.grip_steps > 0
         self._any_held = any_held
 
     def _event(self, kind: str, **fields: object) -> None:
@@ -498,7 +519,9 @@ class World:
             rgb = np.clip(noisy, 0, 255).astype(np.uint8)
         if noise.depth_std > 0:
             depth = depth + self.rng.normal(0.0, noise.depth_std, depth.shape).astype(np.float32)
-        return Frame(time=self.time, rgb=rgb, depth=depth, camera=self.camera(camera, width, height))
+        return Frame(
+            time=self.time, rgb=rgb, depth=depth, camera=self.camera(camera, width, height)
+        )
 
     def segmentation(
         self, camera: str = C.OVERHEAD_CAMERA, width: int = 640, height: int = 480

@@ -6,11 +6,11 @@ import os
 
 os.environ.setdefault("MUJOCO_GL", "egl")
 
-import mujoco  # noqa: E402
-import pinocchio as pin  # noqa: E402
-import pytest  # noqa: E402
+import mujoco
+import pinocchio as pin
+import pytest
 
-from adaptarm.models.robot import build_pinocchio_model, build_robot_model  # noqa: E402
+from adaptarm.models.robot import build_pinocchio_model, build_robot_model
 
 
 @pytest.fixture(scope="session")

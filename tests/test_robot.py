@@ -24,7 +24,9 @@ N_CONFIGS = 200
 
 def _random_configs(pin_model: pin.Model, n: int, seed: int) -> np.ndarray:
     rng = np.random.default_rng(seed)
-    return rng.uniform(pin_model.lowerPositionLimit, pin_model.upperPositionLimit, (n, pin_model.nq))
+    return rng.uniform(
+        pin_model.lowerPositionLimit, pin_model.upperPositionLimit, (n, pin_model.nq)
+    )
 
 
 def _mj_qpos_order(mj_model: mujoco.MjModel, pin_model: pin.Model) -> np.ndarray:
@@ -94,9 +96,7 @@ def test_mass_matrix_and_bias_agree(pin_model, mj_model):
         M_pin = np.triu(M_pin) + np.triu(M_pin, 1).T
         np.testing.assert_allclose(M_mj, M_pin, rtol=1e-6, atol=1e-6 * np.abs(M_pin).max())
         bias = pin.rnea(pin_model, pdata, q, v, np.zeros(9))
-        np.testing.assert_allclose(
-            data.qfrc_bias, bias, rtol=1e-6, atol=1e-6 * np.abs(bias).max()
-        )
+        np.testing.assert_allclose(data.qfrc_bias, bias, rtol=1e-6, atol=1e-6 * np.abs(bias).max())
         data.qvel[:] = 0.0
         mujoco.mj_forward(mj_model, data)
         g = pin.computeGeneralizedGravity(pin_model, pdata, q)
