@@ -341,18 +341,22 @@ class ObstacleSpec:
 
 @dataclass(frozen=True, kw_only=True)
 class Push:
-    """A change of an object's planar velocity during the episode (a nudge).
+    """An external push: something drives the object across the table for a while.
 
-    At ``time`` the simulation sets the object's planar velocity to ``velocity``; from then on
-    contact and friction act as usual (a box slows down within milliseconds, a ball rolls on).
+    From ``time`` for ``duration`` seconds the simulation holds the object's planar velocity at
+    ``velocity`` (a person's hand, a conveyor); then friction stops it. The pusher yields as soon
+    as the robot touches the object. A one-off velocity change would not do: friction stops a
+    box within milliseconds.
 
     Attributes:
-        time: When the velocity is set [s] since the start of the episode.
-        velocity: Planar velocity (vx, vy) [m/s] set at that time.
+        time: Start of the push [s] since the start of the episode.
+        velocity: Planar velocity (vx, vy) [m/s] held during the push.
+        duration: How long the push lasts [s].
     """
 
     time: float  # [s]
-    velocity: tuple[float, float]  # [m/s] planar velocity set at that time
+    velocity: tuple[float, float]  # [m/s] planar velocity held during the push
+    duration: float = 1.0  # [s]
 
     def __post_init__(self) -> None:
         set_field(self, "time", as_float(self.time, field="time", lo=0.0, hi=3600.0))
@@ -361,10 +365,22 @@ class Push:
             "velocity",
             as_vector(self.velocity, 2, field="velocity", lo=-MAX_SPEED, hi=MAX_SPEED),
         )
+        set_field(
+            self, "duration", as_float(self.duration, field="duration", positive=True, hi=60.0)
+        )
+
+    @property
+    def end(self) -> float:
+        """End of the push [s]."""
+        return self.time + self.duration
+
+    def displacement(self) -> tuple[float, float]:
+        """How far the push moves the object if nothing stops it (vx, vy) × duration [m]."""
+        return (self.velocity[0] * self.duration, self.velocity[1] * self.duration)
 
     def to_dict(self) -> dict[str, Any]:
         """A TOML-ready mapping of the fields."""
-        return {"time": self.time, "velocity": list(self.velocity)}
+        return {"time": self.time, "velocity": list(self.velocity), "duration": self.duration}
 
 
 @dataclass(frozen=True, kw_only=True)
@@ -382,8 +398,10 @@ class ObjectSpec:
         lying: A cylinder lies on its side (cylinders only).
         mass: Mass [kg] overriding density × volume, or ``None``.
         crush_force: Crush limit [N] overriding the material's, or ``None``.
-        velocity: Initial planar velocity (vx, vy) [m/s].
-        pushes: Velocity changes during the episode, in increasing time.
+        velocity: Planar velocity (vx, vy) [m/s] the object is driven at from the start, for
+            ``velocity_duration`` seconds: shorthand for a push at t = 0.
+        velocity_duration: How long the initial ``velocity`` is held [s].
+        pushes: Pushes during the episode, in increasing time, not overlapping.
     """
 
     name: str
@@ -395,7 +413,8 @@ class ObjectSpec:
     lying: bool = False
     mass: float | None = None  # [kg] overrides density × volume
     crush_force: float | None = None  # [N] overrides the material's
-    velocity: tuple[float, float] = (0.0, 0.0)  # [m/s] initial planar velocity
+    velocity: tuple[float, float] = (0.0, 0.0)  # [m/s] driven from t = 0
+    velocity_duration: float = 1.0  # [s]
     pushes: tuple[Push, ...] = ()
 
     def __post_init__(self) -> None:
@@ -442,6 +461,11 @@ class ObjectSpec:
             "velocity",
             as_vector(self.velocity, 2, field="velocity", lo=-MAX_SPEED, hi=MAX_SPEED),
         )
+        set_field(
+            self,
+            "velocity_duration",
+            as_float(self.velocity_duration, field="velocity_duration", positive=True, hi=60.0),
+        )
         pushes = as_list(self.pushes, field="pushes")
         for i, push in enumerate(pushes):
             if not isinstance(push, Push):
@@ -451,15 +475,26 @@ class ObjectSpec:
                     value=push,
                     allowed="a Push(time=..., velocity=...)",
                 )
-            if i > 0 and push.time <= pushes[i - 1].time:
+            previous_end = pushes[i - 1].end if i > 0 else self._initial_push_end()
+            if previous_end is not None and push.time < previous_end:
                 raise ConfigError(
-                    f"push at {push.time:g} s does not come after the one at "
-                    f"{pushes[i - 1].time:g} s",
+                    f"push at {push.time:g} s starts before the previous one ends "
+                    f"({previous_end:g} s)",
                     field=join(join("pushes", i), "time"),
                     value=push.time,
-                    allowed=f"time > {pushes[i - 1].time:g} s (pushes in increasing time)",
+                    allowed=f"time ≥ {previous_end:g} s (pushes in increasing time, apart)",
                 )
         set_field(self, "pushes", pushes)
+
+    def _initial_push_end(self) -> float | None:
+        return self.velocity_duration if any(self.velocity) else None
+
+    def motion(self) -> tuple[Push, ...]:
+        """Every push of the object, the initial ``velocity`` first (as a push at t = 0)."""
+        if not any(self.velocity):
+            return self.pushes
+        initial = Push(time=0.0, velocity=self.velocity, duration=self.velocity_duration)
+        return (initial, *self.pushes)
 
     def half_height(self) -> float:
         """Height [m] of the centre above the table when resting (the initial z)."""
@@ -527,6 +562,7 @@ class ObjectSpec:
         if self.crush_force is not None:
             data["crush_force"] = self.crush_force
         data["velocity"] = list(self.velocity)
+        data["velocity_duration"] = self.velocity_duration
         data["pushes"] = [p.to_dict() for p in self.pushes]
         return data
 
@@ -1043,6 +1079,18 @@ class Scenario:
                     value=push.time,
                     allowed=f"0 <= time <= sim.episode_time = {self.sim.episode_time:g} s",
                 )
+        # Where the pushes take the object if nothing stops it: it must stay on the table.
+        x, y = obj.position
+        for push in obj.motion():
+            dx, dy = push.displacement()
+            x, y = x + dx, y + dy
+        if not self.table.contains(x, y):
+            raise ConfigError(
+                f"object {obj.name!r}: its pushes carry it off the table, to ({x:.3f}, {y:.3f}) m",
+                field=f"objects[{i}].pushes",
+                value=[p.to_dict() for p in obj.motion()],
+                allowed=f"a total displacement that ends on the table ({self._table_text()})",
+            )
 
     def _check_sorting(self) -> None:
         for i, obj in enumerate(self.objects):

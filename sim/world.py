@@ -41,6 +41,7 @@ _DIVERGENCE_IDS = np.array([int(w) for w in _DIVERGENCE_WARNINGS])
 #: An object is "held" when both pads touch it; "at rest" below these speeds.
 REST_SPEED = 0.01  # [m/s]
 REST_ANGULAR_SPEED = 0.1  # [rad/s]
+PUSH_GAIN = 50.0  # [1/s] velocity-loop gain of the simulated pusher
 HOLD_STEPS = 20  # physics steps with both pads on an object before it counts as held
 LOSE_STEPS = 50  # physics steps with no pad on a held object before it counts as lost
 RANGE_MAX = 1.0  # [m] the rangefinder's reach; farther (or nothing) reads as RANGE_MAX
@@ -119,6 +120,8 @@ class _ObjectFlags:
     held: bool = False
     peak_force: float = 0.0
     pushes_done: int = 0
+    pushing: bool = False
+    push_integral: FloatArray = field(default_factory=lambda: np.zeros(2))
 
 
 @dataclass
@@ -245,7 +248,7 @@ class World:
             self.rng = np.random.default_rng(seed)
         self.episode = episode
         self._apply_wear(episode)
-        mujoco.mj_resetData(self.model, self.data)
+        mujoco.mj_resetData(self.model, self.data)  # also clears xfrc_applied
         q0 = Q_READY if q is None else np.asarray(q, dtype=np.float64)
         if q0.shape != (7,) or not np.all(np.isfinite(q0)):
             raise SimulationError(f"initial arm configuration must be 7 finite numbers, got {q0}")
@@ -257,8 +260,7 @@ class World:
             adr = self.index.object_qpos[k]
             self.data.qpos[adr : adr + 3] = (obj.position[0], obj.position[1], obj.half_height())
             self.data.qpos[adr + 3 : adr + 7] = object_quat(obj)
-            vadr = self.index.object_qvel[k]
-            self.data.qvel[vadr : vadr + 2] = obj.velocity
+        self._motions = [obj.motion() for obj in scenario.objects]
         mujoco.mj_forward(self.model, self.data)
         self._hand.reset(self._width())
         self._grip_cmd = GripperCommand.open()
@@ -326,15 +328,47 @@ class World:
         return float(self.data.ten_length[self._grip_tendon])
 
     def _apply_pushes(self) -> None:
+        """Drive pushed objects at their push velocity; the pusher yields to the robot.
+
+        The pusher is a force on the object's centre: sliding friction (μ m g, fed forward) plus
+        a critically damped PI velocity loop, so the object slides at the push velocity like a
+        pushed part.
+        """
         t = self.time
-        for k, obj in enumerate(self.active_scenario.objects):
+        g = -float(self.model.opt.gravity[2])
+        for k, motion in enumerate(self._motions):
             flags = self._flags[k]
-            while flags.pushes_done < len(obj.pushes) and obj.pushes[flags.pushes_done].time <= t:
-                push = obj.pushes[flags.pushes_done]
-                vadr = self.index.object_qvel[k]
-                self.data.qvel[vadr : vadr + 2] = push.velocity
+            body = self.index.object_bodies[k]
+            while flags.pushes_done < len(motion) and motion[flags.pushes_done].end <= t:
                 flags.pushes_done += 1
-                self._event("object_pushed", object=obj.name, velocity=list(push.velocity))
+            active = flags.pushes_done < len(motion) and motion[flags.pushes_done].time <= t
+            if not active or flags.held or flags.grip_steps:
+                if flags.pushing:
+                    self.data.xfrc_applied[body] = 0.0
+                    flags.pushing = False
+                continue
+            push = motion[flags.pushes_done]
+            if not flags.pushing:
+                flags.pushing = True
+                flags.push_integral = np.zeros(2)
+                self._event(
+                    "object_pushed",
+                    object=self.index.object_names[k],
+                    velocity=list(push.velocity),
+                    duration=push.duration,
+                )
+            vadr = self.index.object_qvel[k]
+            v_des = np.asarray(push.velocity)
+            speed = float(np.hypot(*v_des))
+            mass = float(self.model.body_mass[body])
+            mu = float(self.model.geom_friction[self.index.object_geoms[k], 0])
+            feedforward = mu * mass * g * v_des / speed if speed > 0 else 0.0
+            error = v_des - self.data.qvel[vadr : vadr + 2]
+            flags.push_integral = flags.push_integral + error * self.timestep
+            force = feedforward + mass * (
+                PUSH_GAIN * error + PUSH_GAIN**2 / 4.0 * flags.push_integral
+            )
+            self.data.xfrc_applied[body, :2] = force
 
     def _check_divergence(self) -> None:
         # MuJoCo's own checks flag NaN as well as huge values in qpos, qvel and qacc (and then

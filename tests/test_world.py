@@ -287,15 +287,27 @@ def test_payload_and_friction_mismatch_change_the_world_only():
             assert w0.model.body_mass[b] == pytest.approx(obj.mass_kg(w0.catalog))
 
 
-def test_pushes_set_the_object_moving():
-    """In `moving`, a scheduled push gives its object the push velocity at the push time."""
+def test_pushes_drive_the_object_for_their_duration():
+    """In `moving`, a push slides its object at the push velocity (on average), then it stops.
+
+    A sliding box chatters on the table in MuJoCo (±20 % in instantaneous speed), so the test
+    checks the mean velocity over the push and the distance travelled.
+    """
     scenario = load_scenario("moving")
     k, obj = next((k, o) for k, o in enumerate(scenario.objects) if o.pushes)
     push = obj.pushes[0]
     with World(scenario, seed=0) as world:
         world.reset(seed=0, randomize=False)
-        _hold(world, push.time + 0.01)
+        _hold(world, push.time - 0.1)
+        start = world.truth()[k].position.copy()
+        _hold(world, 0.3)
         assert any(e["event"] == "object_pushed" for e in world.counters.events)
+        p0, t0 = world.truth()[k].position.copy(), world.time
+        _hold(world, push.duration - 0.4)
+        mean_velocity = (world.truth()[k].position - p0)[:2] / (world.time - t0)
+        _hold(world, 0.5)
         vadr = world.index.object_qvel[k]
-        speed = np.linalg.norm(world.data.qvel[vadr : vadr + 2])
-        assert speed > 0.3 * np.linalg.norm(push.velocity)
+        assert np.linalg.norm(world.data.qvel[vadr : vadr + 2]) < 1e-3
+        moved = world.truth()[k].position - start
+    np.testing.assert_allclose(mean_velocity, push.velocity, atol=0.1 * np.hypot(*push.velocity))
+    np.testing.assert_allclose(moved[:2], push.displacement(), atol=0.01)
