@@ -39,7 +39,9 @@ class ConfigError(AdaptarmError, ValueError):
         self.allowed = allowed
         prefix = f"{self.source}: " if self.source else ""
         where = f"{field}: " if field else ""
-        super().__init__(f"{prefix}{where}{message}")
+        # Every message says what is allowed; most callers already wrote it into the sentence.
+        tail = f" (allowed: {allowed})" if allowed and allowed not in message else ""
+        super().__init__(f"{prefix}{where}{message}{tail}")
 
 
 class SimulationError(AdaptarmError, RuntimeError):

@@ -1,0 +1,137 @@
+"""The arm's motion loop: the MPC at its tick rate, the impedance inner loop at the physics rate.
+
+One :meth:`ArmController.step` per physics step. Every ``tick`` seconds the MPC replans from the
+measured state; in between, the joint impedance tracks the plan (exact double-integrator
+samples) with Pinocchio's inverse dynamics as feed-forward. The command then passes a torque
+rate limiter — libfranka's ``limitRate`` does the same on the real robot — so that the commanded
+torque never changes faster than τ̇max, and a final clip to τmax.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+
+import numpy as np
+import numpy.typing as npt
+
+from adaptarm.controller.impedance import ImpedanceConfig, JointImpedance
+from adaptarm.controller.mpc import MpcConfig, MpcResult, MpcStatus, PoseTarget, TcpMpc
+from adaptarm.errors import ConfigError, SimulationError
+from adaptarm.models.robot import RobotConfig
+
+FloatArray = npt.NDArray[np.float64]
+
+
+@dataclass
+class ArmCounters:
+    """Per-run counts of the motion loop.
+
+    Attributes:
+        ticks: MPC ticks run.
+        statuses: Ticks per :class:`MpcStatus` value.
+        rate_limited: Physics steps on which the torque rate limiter changed the command.
+        solve_times: Wall time of each MPC tick [s].
+    """
+
+    ticks: int = 0
+    statuses: dict[str, int] = field(default_factory=lambda: {s.value: 0 for s in MpcStatus})
+    rate_limited: int = 0
+    solve_times: list[float] = field(default_factory=list)
+
+
+class ArmController:
+    """MPC + impedance + rate limiting for the seven arm joints.
+
+    Args:
+        physics_dt: The simulation's timestep [s]; the MPC tick must be a whole multiple of it.
+        mpc: MPC configuration.
+        impedance: Inner-loop gains.
+        robot: The controller's nominal model of the arm.
+
+    Raises:
+        ConfigError: If the MPC tick is not a whole multiple of ``physics_dt``.
+    """
+
+    def __init__(
+        self,
+        physics_dt: float,
+        mpc: MpcConfig | None = None,
+        impedance: ImpedanceConfig | None = None,
+        robot: RobotConfig | None = None,
+    ) -> None:
+        self.robot = robot or RobotConfig()
+        self.mpc = TcpMpc(mpc, self.robot)
+        tick = self.mpc.config.tick
+        ratio = tick / physics_dt
+        if not (math.isfinite(ratio) and ratio >= 1 and abs(ratio - round(ratio)) < 1e-9):
+            raise ConfigError(
+                f"the MPC tick {tick} s is not a whole multiple of the physics step {physics_dt} s",
+                field="mpc.tick",
+                value=tick,
+                allowed=f"k × {physics_dt} s for an integer k ≥ 1",
+            )
+        self.physics_dt = physics_dt
+        self.steps_per_tick = round(ratio)
+        self.inner = JointImpedance(impedance, self.robot)
+        self.limits = self.robot.limits
+        self.target: PoseTarget | None = None
+        self.speed = 1.0
+        self.last_result: MpcResult | None = None
+        self.counters = ArmCounters()
+        self._tau_prev: FloatArray | None = None
+        self._step = 0
+
+    def reset(self, t: float, q: npt.ArrayLike, v: npt.ArrayLike | None = None) -> None:
+        """Start at time ``t`` [s] from the measured state; no target: hold ``q``."""
+        self.mpc.reset(q, v, t)
+        self.target = None
+        self.last_result = None
+        self.counters = ArmCounters()
+        self._tau_prev = None
+        self._step = 0
+
+    def set_target(self, target: PoseTarget, speed: float = 1.0) -> None:
+        """Track a new TCP target from the next physics step (replans at once).
+
+        Args:
+            target: The TCP pose to reach.
+            speed: Scale in (0, 1] of the velocity bounds (slow approach near objects).
+        """
+        if not (math.isfinite(speed) and 0 < speed <= 1):
+            raise ConfigError("speed scale", field="speed", value=speed, allowed="(0, 1]")
+        self.target = target
+        self.speed = speed
+        self._step = 0  # the next step runs an MPC tick: the first corrected command is now
+
+    def step(self, t: float, q: FloatArray, v: FloatArray, width: float = 0.08) -> FloatArray:
+        """Joint torques (7) [N m] for this physics step.
+
+        Raises:
+            SimulationError: If the measured state is not finite (no command is computed).
+        """
+        if not (np.all(np.isfinite(q)) and np.all(np.isfinite(v))):
+            raise SimulationError(
+                "measured joint state is not finite", time=t, reason="nonfinite_state"
+            )
+        if self._step % self.steps_per_tick == 0 and self.target is not None:
+            result = self.mpc.solve(t, q, v, self.target, width, speed=self.speed)
+            self.last_result = result
+            self.counters.ticks += 1
+            self.counters.statuses[result.status.value] += 1
+            self.counters.solve_times.append(result.solve_time)
+        self._step += 1
+        plan = self.mpc.plan
+        if plan is None:
+            raise ConfigError("call reset() before step()", field="plan")
+        q_ref, v_ref, a_ref = plan.sample(t)
+        tau = self.inner.torque(q, v, q_ref, v_ref, a_ref, width)
+        if self._tau_prev is not None:
+            step = self.limits.dtau_max * self.physics_dt
+            limited = np.clip(tau, self._tau_prev - step, self._tau_prev + step)
+            if np.any(limited != tau):
+                self.counters.rate_limited += 1
+            tau = limited
+        tau = np.clip(tau, -self.limits.tau_max, self.limits.tau_max)
+        self._tau_prev = tau
+        return tau

@@ -1,0 +1,244 @@
+"""The MPC: its dynamics are Pinocchio's, its plans are feasible, and it reaches poses in MuJoCo."""
+
+from __future__ import annotations
+
+import numpy as np
+import pinocchio as pin
+import pytest
+
+from adaptarm.controller.arm import ArmController
+from adaptarm.controller.mpc import (
+    NQ,
+    MpcConfig,
+    MpcStatus,
+    PoseTarget,
+    TcpMpc,
+    double_integrator,
+)
+from adaptarm.errors import ConfigError
+from adaptarm.models.limits import PANDA_LIMITS
+from adaptarm.models.robot import Q_READY
+from adaptarm.sim.scenario import load_scenario
+from adaptarm.sim.world import World
+
+
+@pytest.fixture(scope="module")
+def mpc() -> TcpMpc:
+    return TcpMpc()
+
+
+def _target_near(
+    mpc: TcpMpc, rng: np.random.Generator, q0=Q_READY
+) -> tuple[PoseTarget, np.ndarray]:
+    """A reachable pose: the TCP pose of a random configuration near ``q0``, above the table."""
+    while True:
+        q = np.clip(
+            q0 + rng.uniform(-0.5, 0.5, NQ), PANDA_LIMITS.q_min + 0.2, PANDA_LIMITS.q_max - 0.2
+        )
+        T = mpc.tcp_pose(q)
+        if T.translation[2] > 0.12 and np.linalg.norm(T.translation[:2]) > 0.3:
+            return PoseTarget(position=T.translation.copy(), rotation=T.rotation.copy()), q
+
+
+def test_torque_is_pinocchio_inverse_dynamics(mpc):
+    """τ(q, v, a) is Pinocchio's RNEA plus the model's damping, and ABA(q, v, τ) gives back a."""
+    rng = np.random.default_rng(0)
+    model, data = mpc.model, mpc.model.createData()
+    for _ in range(50):
+        q = rng.uniform(PANDA_LIMITS.q_min, PANDA_LIMITS.q_max)
+        v = rng.normal(0, 1, NQ)
+        a = rng.normal(0, 5, NQ)
+        tau = mpc.torque(q, v, a)
+        q9, v9, a9 = np.r_[q, 0.04, 0.04], np.r_[v, 0, 0], np.r_[a, 0, 0]
+        expected = pin.rnea(model, data, q9, v9, a9)[:NQ] + mpc.robot.damping * v
+        np.testing.assert_allclose(tau, expected, atol=1e-12)
+        # Forward dynamics of the full model with these torques (fingers held by their own
+        # torques) reproduces the planned acceleration.
+        tau9 = pin.rnea(model, data, q9, v9, a9)
+        tau9[:NQ] = tau - mpc.robot.damping * v
+        np.testing.assert_allclose(pin.aba(model, data, q9, v9, tau9)[:NQ], a, atol=1e-9)
+
+
+def test_linearisation_matches_finite_differences(mpc):
+    """The pose-error Jacobian and the torque derivatives agree with central differences."""
+    rng = np.random.default_rng(1)
+    target, _ = _target_near(mpc, rng)
+    N, eps = mpc.N, 1e-6
+    x = np.tile(np.r_[Q_READY, np.zeros(NQ)], (N + 1, 1)) + rng.normal(0, 0.1, (N + 1, 2 * NQ))
+    u = rng.normal(0, 1.0, (N, NQ))
+    e, J, tau, dtau = mpc.linearize(x, u, target)
+    for k in (0, N // 2, N - 1):
+        q = x[k + 1, :NQ]
+        J_fd = np.zeros((6, NQ))
+        for i in range(NQ):
+            d = np.zeros(NQ)
+            d[i] = eps
+            J_fd[:, i] = (mpc.pose_error(q + d, target) - mpc.pose_error(q - d, target)) / (2 * eps)
+        np.testing.assert_allclose(J[k], J_fd, atol=1e-6)
+        np.testing.assert_allclose(e[k], mpc.pose_error(q, target), atol=1e-12)
+        z = np.r_[x[k], u[k]]
+        D_fd = np.zeros((NQ, 3 * NQ))
+        for i in range(3 * NQ):
+            d = np.zeros(3 * NQ)
+            d[i] = eps
+            zp, zm = z + d, z - d
+            tp = mpc.torque(zp[:NQ], zp[NQ : 2 * NQ], zp[2 * NQ :])
+            tm = mpc.torque(zm[:NQ], zm[NQ : 2 * NQ], zm[2 * NQ :])
+            D_fd[:, i] = (tp - tm) / (2 * eps)
+        np.testing.assert_allclose(dtau[k], D_fd, atol=1e-5)
+        np.testing.assert_allclose(tau[k], mpc.torque(x[k, :NQ], x[k, NQ:], u[k]), atol=1e-12)
+
+
+def test_plan_is_dynamically_exact_and_within_limits(mpc):
+    """A solved plan has zero dynamics defects, keeps every bound, and its RNEA torques too."""
+    rng = np.random.default_rng(2)
+    target, _ = _target_near(mpc, rng)
+    mpc.reset(Q_READY)
+    result = mpc.solve(0.0, Q_READY, np.zeros(NQ), target)
+    assert result.status is MpcStatus.OK, result.solver_status
+    plan = result.plan
+    A, B = double_integrator(plan.dt)
+    defect = plan.x[1:] - plan.x[:-1] @ A.T - plan.u @ B.T
+    assert np.abs(defect).max() < 1e-9
+    assert np.all(plan.x[:, :NQ] <= mpc.x_ub[:NQ] + 1e-6)
+    assert np.all(plan.x[:, :NQ] >= mpc.x_lb[:NQ] - 1e-6)
+    assert np.all(np.abs(plan.x[:, NQ:]) <= mpc.x_ub[NQ:] + 1e-6)
+    assert np.all(np.abs(plan.u) <= mpc.a_bound + 1e-6)
+    taus = np.array([mpc.torque(plan.x[k, :NQ], plan.x[k, NQ:], plan.u[k]) for k in range(mpc.N)])
+    # linearised constraint at the guess; the true torques stay within the hard limit
+    assert np.all(np.abs(taus) <= PANDA_LIMITS.tau_max)
+    # sampling integrates the double integrator exactly
+    q_end, v_end, _ = plan.sample(plan.t0 + plan.dt)
+    np.testing.assert_allclose(np.r_[q_end, v_end], plan.x[1], atol=1e-12)
+
+
+def test_pinocchio_forward_dynamics_follow_the_plan(mpc):
+    """Integrating Pinocchio's forward dynamics (ABA) with the plan's torques reproduces it.
+
+    The arm model with the fingers locked at the plan's opening is integrated with 0.1 ms steps
+    (exact for the constant acceleration within a step); the torques are the MPC's
+    τ = RNEA + D q̇ along the plan.
+    """
+    rng = np.random.default_rng(3)
+    target, _ = _target_near(mpc, rng)
+    mpc.reset(Q_READY)
+    plan = mpc.solve(0.0, Q_READY, np.zeros(NQ), target).plan
+    fingers = [mpc.model.getJointId(n) for n in ("panda_finger_joint1", "panda_finger_joint2")]
+    q_lock = pin.neutral(mpc.model)
+    q_lock[NQ:] = 0.04
+    arm = pin.buildReducedModel(mpc.model, fingers, q_lock)
+    data = arm.createData()
+    q, v = Q_READY.copy(), np.zeros(NQ)
+    h = 1e-4
+    steps = round(plan.dt / h)
+    for k in range(5):
+        for i in range(steps):
+            q_plan, v_plan, _ = plan.sample(plan.t0 + k * plan.dt + i * h)
+            tau = mpc.torque(q_plan, v_plan, plan.u[k]) - mpc.robot.damping * v
+            a = pin.aba(arm, data, q, v, tau)
+            q = q + h * v + 0.5 * h**2 * a
+            v = v + h * a
+        np.testing.assert_allclose(q, plan.x[k + 1, :NQ], atol=1e-6)
+        np.testing.assert_allclose(v, plan.x[k + 1, NQ:], atol=1e-4)
+
+
+def test_solver_failure_shifts_then_holds():
+    """A failing solver never sends garbage: the last plan is kept, then the arm holds."""
+    mpc = TcpMpc(MpcConfig(max_failures=3))
+    rng = np.random.default_rng(4)
+    target, _ = _target_near(mpc, rng)
+    mpc.reset(Q_READY)
+    good = mpc.solve(0.0, Q_READY, np.zeros(NQ), target)
+    assert good.status is MpcStatus.OK
+    real_qp = mpc._qp
+
+    def broken(**kwargs):
+        sol = real_qp(**kwargs)
+        sol["x"] = sol["x"] * np.nan
+        return sol
+
+    broken.stats = real_qp.stats  # type: ignore[attr-defined]  (the solver reported success)
+    mpc._qp = broken
+    statuses = []
+    for k in range(1, 5):
+        r = mpc.solve(0.01 * k, Q_READY, np.zeros(NQ), target)
+        statuses.append(r.status)
+        assert np.all(np.isfinite(r.plan.x)) and np.all(np.isfinite(r.plan.u))
+    assert statuses == [MpcStatus.SHIFTED, MpcStatus.SHIFTED, MpcStatus.HOLD, MpcStatus.HOLD]
+    assert mpc.counters.failures == 4
+    q_hold, v_hold, _ = r.plan.sample(1.0)
+    np.testing.assert_allclose(q_hold, Q_READY)
+    np.testing.assert_allclose(v_hold, 0.0)
+
+
+@pytest.mark.parametrize(
+    ("kwargs", "match"),
+    [
+        ({"horizon": 10}, "horizon"),
+        ({"dt": 0.01}, "horizon × dt ≥ 0.5 s"),
+        ({"tick": 0.5}, "tick"),
+        ({"w_position": -1.0}, "w_position"),
+        ({"limit_fraction": 1.5}, "limit_fraction"),
+    ],
+)
+def test_config_rejects_bad_values(kwargs, match):
+    """Bad MPC settings raise ConfigError naming the field."""
+    with pytest.raises(ConfigError, match=match):
+        MpcConfig(**kwargs)
+
+
+def test_tick_must_divide_the_physics_step():
+    """An MPC tick that is not a whole multiple of the physics step is rejected, not rounded."""
+    with pytest.raises(ConfigError, match="whole multiple"):
+        ArmController(0.003, MpcConfig(tick=0.01))
+
+
+def test_target_must_be_a_rigid_transform():
+    """A non-rotation or non-finite target is rejected."""
+    T = np.eye(4)
+    T[0, 0] = 2.0
+    with pytest.raises(ConfigError, match="rotation"):
+        PoseTarget.from_matrix(T)
+    T = np.eye(4)
+    T[0, 3] = np.nan
+    with pytest.raises(ConfigError, match="finite"):
+        PoseTarget.from_matrix(T)
+
+
+def test_mpc_reaches_random_poses_in_mujoco():
+    """In MuJoCo the MPC brings the TCP to 50 seeded reachable poses within 2 mm and 1°.
+
+    On the way no joint position, velocity, torque or torque-rate limit is exceeded, nothing is
+    clipped by the simulator, and the controller never falls back to holding.
+    """
+    world = World(load_scenario("default"), seed=0)
+    arm = ArmController(world.timestep)
+    rng = np.random.default_rng(12345)
+    limits = world.limits
+    worst_p = worst_r = 0.0
+    for trial in range(50):
+        world.reset(seed=trial)
+        s = world.sensors()
+        arm.reset(world.time, s.q, s.v)
+        target, _ = _target_near(arm.mpc, rng, s.q)
+        arm.set_target(target)
+        tau_prev = None
+        for _ in range(2000):
+            s = world.sensors()
+            tau = arm.step(world.time, s.q, s.v, s.gripper_width)
+            assert np.all(s.q >= limits.q_min) and np.all(s.q <= limits.q_max)
+            assert np.all(np.abs(s.v) <= limits.v_max)
+            assert np.all(np.abs(tau) <= limits.tau_max)
+            if tau_prev is not None:
+                rate = np.abs(tau - tau_prev) / world.timestep
+                assert np.all(rate <= limits.dtau_max + 1e-6)
+            tau_prev = tau
+            world.step(tau)
+        e = arm.mpc.pose_error(world.sensors().q, target)
+        worst_p = max(worst_p, float(np.linalg.norm(e[:3])))
+        worst_r = max(worst_r, float(np.linalg.norm(e[3:])))
+        assert world.counters.torque_saturations == 0
+        assert arm.counters.statuses["hold"] == 0
+    world.close()
+    assert worst_p <= 0.002, f"worst position error {worst_p * 1e3:.2f} mm"
+    assert np.degrees(worst_r) <= 1.0, f"worst orientation error {np.degrees(worst_r):.2f}°"
