@@ -16,7 +16,7 @@ import numpy as np
 import numpy.typing as npt
 
 from adaptarm.controller.impedance import ImpedanceConfig, JointImpedance
-from adaptarm.controller.mpc import MpcConfig, MpcResult, MpcStatus, PoseTarget, TcpMpc
+from adaptarm.controller.mpc import MpcConfig, MpcResult, MpcStatus, PoseReference, TcpMpc
 from adaptarm.errors import ConfigError, SimulationError
 from adaptarm.models.robot import RobotConfig
 
@@ -75,7 +75,7 @@ class ArmController:
         self.steps_per_tick = round(ratio)
         self.inner = JointImpedance(impedance, self.robot)
         self.limits = self.robot.limits
-        self.target: PoseTarget | None = None
+        self.target: PoseReference | None = None
         self.speed = 1.0
         self.last_result: MpcResult | None = None
         self.counters = ArmCounters()
@@ -91,11 +91,12 @@ class ArmController:
         self._tau_prev = None
         self._step = 0
 
-    def set_target(self, target: PoseTarget, speed: float = 1.0) -> None:
+    def set_target(self, target: PoseReference, speed: float = 1.0) -> None:
         """Track a new TCP target from the next physics step (replans at once).
 
         Args:
-            target: The TCP pose to reach.
+            target: The TCP pose to reach: fixed (:class:`PoseTarget`) or moving (e.g. a
+                :class:`~adaptarm.controller.cartesian.LinearMove`).
             speed: Scale in (0, 1] of the velocity bounds (slow approach near objects).
         """
         if not (math.isfinite(speed) and 0 < speed <= 1):

@@ -53,7 +53,7 @@ import enum
 import math
 import time
 from dataclasses import dataclass, field
-from typing import Any
+from typing import Any, Protocol
 
 import casadi as ca
 import numpy as np
@@ -185,6 +185,10 @@ class PoseTarget:
     position: FloatArray
     rotation: FloatArray
 
+    def positions(self, times: npt.ArrayLike) -> FloatArray:
+        """The reference position at each time (n, 3) [m]: constant for a fixed target."""
+        return np.tile(self.position, (np.size(times), 1))
+
     @staticmethod
     def from_matrix(T: npt.ArrayLike) -> PoseTarget:
         """Build from a 4×4 homogeneous transform (validated: finite, proper rotation)."""
@@ -195,6 +199,28 @@ class PoseTarget:
         if not np.allclose(R.T @ R, np.eye(3), atol=1e-6) or np.linalg.det(R) < 0:
             raise ConfigError("target rotation is not a rotation matrix", field="target", value=R)
         return PoseTarget(position=T[:3, 3].copy(), rotation=R.copy())
+
+
+class PoseReference(Protocol):
+    """A TCP reference that moves in time: positions at given times, one orientation.
+
+    :class:`PoseTarget` is the constant case; :class:`adaptarm.controller.cartesian.LinearMove`
+    a jerk-limited straight line.
+    """
+
+    @property
+    def position(self) -> FloatArray:
+        """The final position (3) [m]."""
+        ...
+
+    @property
+    def rotation(self) -> FloatArray:
+        """The orientation (3×3)."""
+        ...
+
+    def positions(self, times: npt.ArrayLike) -> FloatArray:
+        """Reference positions (n, 3) [m] at ``times`` [s]."""
+        ...
 
 
 @dataclass
@@ -490,8 +516,10 @@ class TcpMpc:
         pin.framesForwardKinematics(self.model, self.data, self._set(np.asarray(q), width))
         return self.data.oMf[self._frame].copy()
 
-    def pose_error(self, q: npt.ArrayLike, target: PoseTarget, width: float = 0.08) -> FloatArray:
-        """The 6-D pose error (p − p*, log₃(R*ᵀ R)) [m, rad] at ``q``."""
+    def pose_error(
+        self, q: npt.ArrayLike, target: PoseReference, width: float = 0.08
+    ) -> FloatArray:
+        """The 6-D error (p − p*, log₃(R*ᵀ R)) [m, rad] at ``q`` to the target's final pose."""
         T = self.tcp_pose(q, width)
         return np.concatenate(
             [T.translation - target.position, pin.log3(target.rotation.T @ T.rotation)]
@@ -508,15 +536,21 @@ class TcpMpc:
         return np.asarray(tau[:NQ] + self._damping * v)
 
     def linearize(
-        self, x: FloatArray, u: FloatArray, target: PoseTarget, width: float = 0.08
+        self,
+        x: FloatArray,
+        u: FloatArray,
+        target: PoseReference,
+        width: float = 0.08,
+        ref_positions: FloatArray | None = None,
     ) -> tuple[FloatArray, FloatArray, FloatArray, FloatArray]:
         """Pose error and Jacobian at nodes 1…N, torque and its derivatives at stages 0…N−1.
 
         Args:
             x: Node states (N+1, 14) to linearise at.
             u: Accelerations (N, 7) to linearise at.
-            target: TCP target.
+            target: TCP target (its orientation, and its final position by default).
             width: Finger opening [m].
+            ref_positions: Reference TCP position at each node 1…N (N, 3) [m].
 
         Returns:
             ``e`` (N, 6) and ``J`` (N, 6, 7) of the pose error at nodes 1…N; ``tau`` (N, 7)
@@ -529,6 +563,7 @@ class TcpMpc:
         dtau = np.empty((N, NQ, NX + NU))
         model, data, fid = self.model, self.data, self._frame
         R_star_T = target.rotation.T
+        p_ref = np.tile(target.position, (N, 1)) if ref_positions is None else ref_positions
         for k in range(N):
             q9 = self._set(x[k, :NQ], width)
             self._v9[:NQ] = x[k, NQ:]
@@ -543,7 +578,7 @@ class TcpMpc:
             Jw = pin.computeFrameJacobian(model, data, q9, fid, pin.LOCAL_WORLD_ALIGNED)
             T = data.oMf[fid]
             R_err = R_star_T @ T.rotation
-            e[k, :3] = T.translation - target.position
+            e[k, :3] = T.translation - p_ref[k]
             e[k, 3:] = pin.log3(R_err)
             J[k, :3] = Jw[:3, :NQ]
             J[k, 3:] = pin.Jlog3(R_err) @ T.rotation.T @ Jw[3:, :NQ]
@@ -594,7 +629,7 @@ class TcpMpc:
         t: float,
         q: npt.ArrayLike,
         v: npt.ArrayLike,
-        target: PoseTarget,
+        target: PoseReference,
         width: float = 0.08,
         *,
         speed: float = 1.0,
@@ -605,7 +640,8 @@ class TcpMpc:
             t: Current time [s].
             q: Measured arm positions (7) [rad].
             v: Measured arm velocities (7) [rad/s].
-            target: The TCP pose to reach.
+            target: The TCP pose to reach, fixed or moving (its positions at the node times
+                are the reference of nodes 1…N).
             width: Measured finger opening [m].
             speed: Scale in [0.05, 1] of the velocity bounds (slow approach near objects).
 
@@ -619,7 +655,8 @@ class TcpMpc:
         x_bar, u_bar = self._guess(t)
         x_bar[0, :NQ], x_bar[0, NQ:] = q, v
         x0 = x_bar[0].copy()
-        e, J, tau, dtau = self.linearize(x_bar, u_bar, target, width)
+        node_times = t + cfg.dt * np.arange(1, N + 1, dtype=np.float64)
+        e, J, tau, dtau = self.linearize(x_bar, u_bar, target, width, target.positions(node_times))
 
         W = np.array([cfg.w_position] * 3 + [cfg.w_orientation] * 3)
         w_node = np.ones(N)

@@ -1,0 +1,212 @@
+"""Grasp planning from an object's perceived geometry: where to put the TCP and how wide to open.
+
+A parallel-jaw top grasp for each shape, in the TCP frame convention of the Panda's hand: the
+TCP's z axis is the approach direction (down, for a top grasp) and its y axis the fingers'
+closing axis. For a shape:
+
+* **box** — the fingers close across the narrower horizontal side that fits in the hand (the
+  other one if it does not); the closing axis follows the box's yaw;
+* **upright cylinder, sphere** — any closing axis through the centre; the one nearest to the
+  hand's current yaw is chosen (least wrist motion);
+* **lying cylinder** — the fingers close across the diameter, perpendicular to the axis.
+
+The grasp height puts the pads as low on the object as the hand allows: the hand's body must
+stay above the object's top and the pads above the table. The centre of mass is the shape's
+centroid (uniform material), so a centred pinch carries no torque about the closing axis.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+import numpy.typing as npt
+
+from adaptarm.errors import ConfigError, InfeasibleTask
+from adaptarm.models.catalog import Shape
+from adaptarm.models.limits import PANDA_LIMITS, PandaLimits
+
+FloatArray = npt.NDArray[np.float64]
+
+#: Half-height of the finger pads around the TCP along the approach axis [m] (18.5 mm pads).
+PAD_HALF_HEIGHT = 0.00925
+#: From the TCP to the lowest point of the hand's body (the finger bases) along the approach axis.
+HAND_CLEARANCE = 0.045  # [m]
+
+
+@dataclass(frozen=True, kw_only=True)
+class GraspConfig:
+    """Margins of the grasp planner.
+
+    Attributes:
+        opening_margin: Extra opening on each side of the object before closing [m].
+        table_clearance: Gap kept between the pads and the table [m].
+        top_clearance: Gap kept between the hand's body and the object's top [m].
+        pregrasp_height: Height of the pre-grasp pose above the grasp pose [m].
+        lift_height: Height to lift the object after closing [m].
+    """
+
+    opening_margin: float = 0.005  # [m]
+    table_clearance: float = 0.004  # [m]
+    top_clearance: float = 0.008  # [m]
+    pregrasp_height: float = 0.10  # [m]
+    lift_height: float = 0.12  # [m]
+
+    def __post_init__(self) -> None:
+        for name in (
+            "opening_margin",
+            "table_clearance",
+            "top_clearance",
+            "pregrasp_height",
+            "lift_height",
+        ):
+            value = getattr(self, name)
+            if not (math.isfinite(value) and 0.0 <= value <= 0.5):
+                raise ConfigError("grasp margin", field=name, value=value, allowed="[0, 0.5] m")
+
+
+@dataclass(frozen=True)
+class Grasp:
+    """A planned grasp.
+
+    Attributes:
+        T_grasp: TCP pose at the grasp (4×4) [m].
+        T_pregrasp: TCP pose above it, where the straight descent starts (4×4).
+        T_lift: TCP pose after lifting (4×4).
+        width: Object width between the pads [m].
+        opening: Finger opening to approach with [m].
+        closing_axis: Unit closing axis in the world (3).
+    """
+
+    T_grasp: FloatArray
+    T_pregrasp: FloatArray
+    T_lift: FloatArray
+    width: float
+    opening: float
+    closing_axis: FloatArray
+
+
+def top_grasp_rotation(yaw: float) -> FloatArray:
+    """TCP orientation for a top grasp whose closing axis points at ``yaw`` [rad] in the table plane.
+
+    Columns: x = y × z, y = (cos yaw, sin yaw, 0), z = (0, 0, −1).
+    """
+    y = np.array([math.cos(yaw), math.sin(yaw), 0.0])
+    z = np.array([0.0, 0.0, -1.0])
+    return np.column_stack([np.cross(y, z), y, z])
+
+
+def closing_yaw_of(R_world_tcp: npt.ArrayLike) -> float:
+    """Yaw [rad] of a TCP orientation's closing axis (its y axis) in the table plane."""
+    R = np.asarray(R_world_tcp, dtype=np.float64)
+    return math.atan2(R[1, 1], R[0, 1])
+
+
+def _wrap(angle: float) -> float:
+    return (angle + math.pi) % (2 * math.pi) - math.pi
+
+
+def _nearest_equivalent(yaw: float, reference: float, period: float) -> float:
+    """The angle ``yaw + k·period`` closest to ``reference``."""
+    k = round((reference - yaw) / period)
+    return yaw + k * period
+
+
+def graspable_widths(
+    shape: Shape, size: tuple[float, ...], lying: bool = False
+) -> list[tuple[float, float]]:
+    """(width [m], closing-axis yaw offset [rad] from the object's yaw) of each pinch option."""
+    if shape == Shape.BOX:
+        sx, sy, _ = size
+        # closing along the object's x axis pinches its x extent, and so on
+        return sorted([(sx, 0.0), (sy, math.pi / 2)])
+    if shape == Shape.CYLINDER:
+        radius = size[0]
+        # lying: close across the diameter, perpendicular to the axis (the object's x axis)
+        return [(2 * radius, math.pi / 2 if lying else 0.0)]
+    return [(2 * size[0], 0.0)]
+
+
+def object_height(shape: Shape, size: tuple[float, ...], lying: bool = False) -> float:
+    """Height [m] of the object's top above the table when it rests."""
+    if shape == Shape.BOX:
+        return float(size[2])
+    if shape == Shape.CYLINDER:
+        return float(2 * size[0] if lying else size[1])
+    return float(2 * size[0])
+
+
+def plan_top_grasp(
+    shape: Shape,
+    size: tuple[float, ...],
+    position: npt.ArrayLike,
+    yaw: float,
+    *,
+    lying: bool = False,
+    hand_yaw: float = 0.0,
+    config: GraspConfig | None = None,
+    limits: PandaLimits = PANDA_LIMITS,
+    name: str = "object",
+) -> Grasp:
+    """Plan a top grasp of an object resting on the table.
+
+    Args:
+        shape: Box, cylinder or sphere.
+        size: Box (x, y, z) full extents, cylinder (radius, height), sphere (radius,) [m].
+        position: Centre of the object in the world (3) [m].
+        yaw: The object's yaw [rad] (a lying cylinder's axis direction).
+        lying: A cylinder lies on its side.
+        hand_yaw: Current yaw of the hand's closing axis [rad] (the nearest grasp is chosen).
+        config: Margins.
+        limits: The gripper's opening limit comes from here.
+        name: Object name, for messages.
+
+    Raises:
+        InfeasibleTask: ``too_wide`` when no side fits between the open fingers.
+    """
+    cfg = config or GraspConfig()
+    p = np.asarray(position, dtype=np.float64)
+    max_width = limits.gripper_width_max - 2 * cfg.opening_margin
+    options = [(w, off) for w, off in graspable_widths(shape, size, lying) if w <= max_width]
+    if not options:
+        narrowest = min(w for w, _ in graspable_widths(shape, size, lying))
+        raise InfeasibleTask(
+            "too_wide",
+            f"{name} is {narrowest * 1e3:.0f} mm wide at its narrowest graspable side, but the "
+            f"hand opens to {limits.gripper_width_max * 1e3:.0f} mm and needs "
+            f"{cfg.opening_margin * 1e3:.0f} mm clearance on each side "
+            f"(at most {max_width * 1e3:.0f} mm)",
+        )
+    width, offset = options[0]
+    symmetric = shape != Shape.BOX and not (shape == Shape.CYLINDER and lying)
+    if symmetric:
+        closing = _wrap(hand_yaw)
+    else:
+        # a parallel-jaw pinch is the same grasp after a half turn
+        closing = _nearest_equivalent(yaw + offset, hand_yaw, math.pi)
+    height = object_height(shape, size, lying)
+    bottom = p[2] - 0.5 * height
+    top = p[2] + 0.5 * height
+    z_low = bottom + PAD_HALF_HEIGHT + cfg.table_clearance
+    z_high = top - HAND_CLEARANCE + cfg.top_clearance
+    # As low as the hand allows (pads centred on the centroid if possible): a low pinch keeps
+    # the object from pivoting about the closing axis.
+    z = min(max(p[2], z_low, z_high), top - 0.3 * PAD_HALF_HEIGHT)
+    R = top_grasp_rotation(closing)
+    T = np.eye(4)
+    T[:3, :3] = R
+    T[:3, 3] = (p[0], p[1], z)
+    T_pre = T.copy()
+    T_pre[2, 3] += cfg.pregrasp_height
+    T_lift = T.copy()
+    T_lift[2, 3] += cfg.lift_height
+    opening = min(width + 2 * cfg.opening_margin, limits.gripper_width_max)
+    return Grasp(
+        T_grasp=T,
+        T_pregrasp=T_pre,
+        T_lift=T_lift,
+        width=width,
+        opening=opening,
+        closing_axis=R[:, 1].copy(),
+    )
