@@ -88,7 +88,7 @@ class Grasp:
 
 
 def top_grasp_rotation(yaw: float) -> FloatArray:
-    """TCP orientation for a top grasp whose closing axis points at ``yaw`` [rad] in the table plane.
+    """TCP orientation of a top grasp whose closing axis points at ``yaw`` [rad] on the table.
 
     Columns: x = y × z, y = (cos yaw, sin yaw, 0), z = (0, 0, −1).
     """
@@ -180,11 +180,11 @@ def plan_top_grasp(
         )
     width, offset = options[0]
     symmetric = shape != Shape.BOX and not (shape == Shape.CYLINDER and lying)
-    if symmetric:
-        closing = _wrap(hand_yaw)
-    else:
-        # a parallel-jaw pinch is the same grasp after a half turn
-        closing = _nearest_equivalent(yaw + offset, hand_yaw, math.pi)
+    # A symmetric shape takes any closing axis; a parallel-jaw pinch of the others is the same
+    # grasp after a half turn.
+    closing = (
+        _wrap(hand_yaw) if symmetric else _nearest_equivalent(yaw + offset, hand_yaw, math.pi)
+    )
     height = object_height(shape, size, lying)
     bottom = p[2] - 0.5 * height
     top = p[2] + 0.5 * height
