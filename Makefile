@@ -109,18 +109,15 @@ pytest: sysdeps links
 docs: sysdeps links
 	$(run_docs)
 
-# mypy searches the working directory before site-packages, so from the repository root it would
-# see ./adaptarm alone, without the subpackages that live in other folders. MYPYPATH, searched
-# first, points it at the editable link tree (python -I leaves the working directory out of
-# sys.path for the look-up); the filter turns link-tree paths in its messages back into the real
-# source paths.
-LINK_TREE = $$($(BIN)/python -I -c 'import importlib.util as u, pathlib as p; print(p.Path(u.find_spec("adaptarm").origin).parents[1])')
+# mypy reads the package through the editable link tree under build/ (the package root is core/,
+# so nothing in the working directory shadows it); this filter turns link-tree paths in its
+# messages back into the real source paths.
 REAL_PATHS = $(BIN)/python -I -c $$'import os, sys\nfor line in sys.stdin:\n    path, sep, rest = line.partition(":")\n    if sep and os.path.islink(path):\n        line = os.path.relpath(os.path.realpath(path)) + sep + rest\n    sys.stdout.write(line)'
 
 define run_lint
 $(BIN)/ruff check .
 $(BIN)/ruff format --check .
-MYPYPATH="$(LINK_TREE)" $(BIN)/mypy | $(REAL_PATHS)
+$(BIN)/mypy | $(REAL_PATHS)
 endef
 
 # pytest exits 5 when it collected no test: that is a failure here too.

@@ -1,8 +1,14 @@
 """The arm's motion loop: the MPC at its tick rate, the impedance inner loop at the physics rate.
 
-One :meth:`ArmController.step` per physics step. Every ``tick`` seconds the MPC replans from the
-measured state; in between, the joint impedance tracks the plan (exact double-integrator
-samples) with Pinocchio's inverse dynamics as feed-forward. The command then passes a torque
+One :meth:`ArmController.step` per physics step, in one of two modes:
+
+* **TCP mode** (:meth:`ArmController.set_target`): every ``tick`` seconds the MPC replans from
+  the measured state toward a fixed or moving TCP reference; in between, the joint impedance
+  tracks the plan (exact double-integrator samples) with Pinocchio's inverse dynamics as
+  feed-forward.
+* **Joint-path mode** (:meth:`ArmController.follow`): the impedance tracks a Ruckig-timed,
+  collision-checked joint path (the planner's transport paths), also with RNEA feed-forward.
+ The command then passes a torque
 rate limiter — libfranka's ``limitRate`` does the same on the real robot — so that the commanded
 torque never changes faster than τ̇max, and a final clip to τmax.
 """
@@ -17,6 +23,7 @@ import numpy.typing as npt
 
 from adaptarm.controller.impedance import ImpedanceConfig, JointImpedance
 from adaptarm.controller.mpc import MpcConfig, MpcResult, MpcStatus, PoseReference, TcpMpc
+from adaptarm.controller.trajectory import JointPath
 from adaptarm.errors import ConfigError, SimulationError
 from adaptarm.models.robot import RobotConfig
 
@@ -81,6 +88,8 @@ class ArmController:
         self.counters = ArmCounters()
         self._tau_prev: FloatArray | None = None
         self._step = 0
+        self._path: JointPath | None = None
+        self._path_t0 = 0.0
 
     def reset(self, t: float, q: npt.ArrayLike, v: npt.ArrayLike | None = None) -> None:
         """Start at time ``t`` [s] from the measured state; no target: hold ``q``."""
@@ -90,6 +99,7 @@ class ArmController:
         self.counters = ArmCounters()
         self._tau_prev = None
         self._step = 0
+        self._path = None
 
     def set_target(self, target: PoseReference, speed: float = 1.0) -> None:
         """Track a new TCP target from the next physics step (replans at once).
@@ -104,6 +114,27 @@ class ArmController:
         self.target = target
         self.speed = speed
         self._step = 0  # the next step runs an MPC tick: the first corrected command is now
+        self._path = None
+
+    def follow(self, path: JointPath, t0: float) -> None:
+        """Track a timed joint path from time ``t0`` [s]; it ends at rest at its last point.
+
+        The MPC is re-seeded at the path's end, so that a later TCP target starts there.
+        """
+        self._path = path
+        self._path_t0 = t0
+        self.target = None
+
+    def path_done(self, t: float) -> bool:
+        """Whether a joint path is being followed and its time is up at ``t``."""
+        return self._path is not None and t - self._path_t0 >= self._path.duration
+
+    @property
+    def mode(self) -> str:
+        """``"path"``, ``"tcp"`` or ``"hold"``."""
+        if self._path is not None:
+            return "path"
+        return "tcp" if self.target is not None else "hold"
 
     def step(self, t: float, q: FloatArray, v: FloatArray, width: float = 0.08) -> FloatArray:
         """Joint torques (7) [N m] for this physics step.
@@ -122,10 +153,18 @@ class ArmController:
             self.counters.statuses[result.status.value] += 1
             self.counters.solve_times.append(result.solve_time)
         self._step += 1
-        plan = self.mpc.plan
-        if plan is None:
-            raise ConfigError("call reset() before step()", field="plan")
-        q_ref, v_ref, a_ref = plan.sample(t)
+        if self._path is not None:
+            ref = self._path.sample(t - self._path_t0)
+            q_ref, v_ref, a_ref = ref.q, ref.v, ref.a
+            if t - self._path_t0 >= self._path.duration:
+                # Arrived: hold the end point through the MPC (no target: it holds).
+                self.mpc.reset(ref.q, None, t)
+                self._path = None
+        else:
+            plan = self.mpc.plan
+            if plan is None:
+                raise ConfigError("call reset() before step()", field="plan")
+            q_ref, v_ref, a_ref = plan.sample(t)
         tau = self.inner.torque(q, v, q_ref, v_ref, a_ref, width)
         if self._tau_prev is not None:
             step = self.limits.dtau_max * self.physics_dt

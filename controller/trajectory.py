@@ -11,7 +11,7 @@ from dataclasses import dataclass
 
 import numpy as np
 import numpy.typing as npt
-from ruckig import InputParameter, Result, Ruckig, Trajectory
+from ruckig import InputParameter, Result, Ruckig, Synchronization, Trajectory
 
 from adaptarm.errors import ConfigError, NoSolutionFound
 from adaptarm.models.limits import PANDA_LIMITS, PandaLimits
@@ -74,6 +74,9 @@ class JointPath:
             inp.max_velocity = scaled.v_max
             inp.max_acceleration = scaled.a_max
             inp.max_jerk = scaled.j_max
+            # Phase synchronisation keeps a rest-to-rest segment on the straight joint-space
+            # line between its waypoints — the line the planner checked for collisions.
+            inp.synchronization = Synchronization.Phase
             traj = Trajectory(7)
             result = otg.calculate(inp, traj)
             if result not in (Result.Working, Result.Finished):

@@ -7,6 +7,14 @@ warning is an error, and every example under ``docs/examples/`` runs during the 
 from __future__ import annotations
 
 import importlib.metadata
+import logging
+import sys
+from pathlib import Path
+
+from sphinx.util.inspect import TypeAliasForwardRef
+
+# Local extensions (docs/_ext): tables generated from the code at build time.
+sys.path.insert(0, str(Path(__file__).parent / "_ext"))
 
 project = "adaptarm"
 author = "adaptarm developers"
@@ -21,11 +29,16 @@ extensions = [
     "sphinx.ext.mathjax",
     "sphinx.ext.viewcode",
     "sphinx_gallery.gen_gallery",
+    "adaptarm_tables",  # docs/_ext/adaptarm_tables.py
 ]
 
 source_suffix = {".rst": "restructuredtext", ".md": "markdown"}
 root_doc = "index"
 exclude_patterns = ["_build", "examples/GALLERY_HEADER.rst", "Thumbs.db", ".DS_Store"]
+
+# a11y_pygments (a furo dependency) calls logging.basicConfig(level=INFO) when imported, which
+# turns PyOpenGL's informational start-up message into build output; keep libraries at WARNING.
+logging.getLogger("OpenGL").setLevel(logging.WARNING)
 
 # --- MyST ---------------------------------------------------------------------------------------
 myst_enable_extensions = [
@@ -41,6 +54,19 @@ autodoc_typehints = "description"
 autodoc_typehints_description_target = "documented"
 autodoc_member_order = "bysource"
 autodoc_default_options = {"members": True, "show-inheritance": True}
+# The modules use `from __future__ import annotations`, so annotations are strings: show the
+# aliases as written instead of their (long) NumPy expansions.
+autodoc_type_aliases = {
+    "FloatArray": "numpy.typing.NDArray[numpy.float64]",
+    "npt.ArrayLike": "numpy.typing.ArrayLike",
+    **{
+        f"npt.NDArray[np.{t}]": f"numpy.typing.NDArray[numpy.{t}]"
+        for t in ("float64", "float32", "uint8", "int32", "int64")
+    },
+}
+# Sphinx 9.0 writes an alias inside a union (`npt.ArrayLike | None`) with its repr,
+# "TypeAliasForwardRef('...')"; make that the alias's name.
+TypeAliasForwardRef.__repr__ = lambda self: self.name  # type: ignore[method-assign]
 napoleon_google_docstring = True
 napoleon_numpy_docstring = False
 napoleon_use_ivar = True  # "Attributes:" become :ivar: fields, not separately indexed objects

@@ -62,6 +62,7 @@ class HandController:
     Attributes:
         kp: Width stiffness [N/m].
         kd: Width damping [N s/m].
+        width_ref: The width reference now [m]; it moves toward the command at its speed.
     """
 
     kp: float = 3000.0  # [N/m]

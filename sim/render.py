@@ -96,6 +96,15 @@ class Renderer:
     """Offscreen renderer for one image size; owns its OpenGL context.
 
     Use as a context manager or call :meth:`close`.
+
+    Args:
+        model: The compiled model (its offscreen buffer bounds the image size).
+        width: Image width [px].
+        height: Image height [px].
+
+    Raises:
+        RenderError: If the size exceeds the offscreen buffer, or no OpenGL context can be made
+            (the message says which packages to install).
     """
 
     def __init__(self, model: mujoco.MjModel, width: int, height: int) -> None:

@@ -31,14 +31,18 @@ from adaptarm.sim.scenario import ObjectSpec, Scenario
 
 FloatArray = npt.NDArray[np.float64]
 
-TABLE_THICKNESS = 0.04  # [m]
-FLOOR_HEIGHT = -0.75  # [m] the floor under the table, where dropped objects land
-#: Overhead RGB-D camera: above the table, looking straight down, image up = world +x.
-OVERHEAD_POS = (0.35, 0.0, 1.25)  # [m]
-OVERHEAD_FOVY = 55.0  # [deg]
-#: Wrist camera on the hand, looking along the approach axis, image up = hand +x.
-WRIST_POS = (0.065, 0.0, 0.02)  # [m] in the hand frame
-WRIST_FOVY = 70.0  # [deg]
+#: Thickness of the table top [m].
+TABLE_THICKNESS = 0.04
+#: Height of the floor under the table [m], where dropped objects land.
+FLOOR_HEIGHT = -0.75
+#: Overhead RGB-D camera position [m]: above the table, looking straight down, image up = +x.
+OVERHEAD_POS = (0.35, 0.0, 1.25)
+#: Vertical field of view of the overhead camera [deg].
+OVERHEAD_FOVY = 55.0
+#: Wrist camera position in the hand frame [m], looking along the approach axis, image up = +x.
+WRIST_POS = (0.065, 0.0, 0.02)
+#: Vertical field of view of the wrist camera [deg].
+WRIST_FOVY = 70.0
 #: Torsional friction [m] of objects against the pads (condim 4) so a pinched object cannot spin.
 TORSIONAL_FRICTION = 0.005
 

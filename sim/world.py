@@ -38,13 +38,18 @@ _DIVERGENCE_WARNINGS = (
 )
 _OBJECT_BIT, _ROBOT_BIT, _FLOOR_BIT = 1, 2, 4
 _DIVERGENCE_IDS = np.array([int(w) for w in _DIVERGENCE_WARNINGS])
-#: An object is "held" when both pads touch it; "at rest" below these speeds.
-REST_SPEED = 0.01  # [m/s]
-REST_ANGULAR_SPEED = 0.1  # [rad/s]
-PUSH_GAIN = 50.0  # [1/s] velocity-loop gain of the simulated pusher
-HOLD_STEPS = 20  # physics steps with both pads on an object before it counts as held
-LOSE_STEPS = 50  # physics steps with no pad on a held object before it counts as lost
-RANGE_MAX = 1.0  # [m] the rangefinder's reach; farther (or nothing) reads as RANGE_MAX
+#: An object slower than this [m/s] (and REST_ANGULAR_SPEED) is at rest, e.g. in a bin.
+REST_SPEED = 0.01
+#: Angular speed [rad/s] below which an object is at rest.
+REST_ANGULAR_SPEED = 0.1
+#: Velocity-loop gain [1/s] of the simulated pusher (see :class:`~adaptarm.sim.scenario.Push`).
+PUSH_GAIN = 50.0
+#: Physics steps with both pads on an object before it counts as held.
+HOLD_STEPS = 20
+#: Physics steps with no pad on a held object before it counts as lost.
+LOSE_STEPS = 50
+#: The rangefinder's reach [m]; farther (or nothing) reads as RANGE_MAX.
+RANGE_MAX = 1.0
 
 
 @dataclass(frozen=True)
@@ -130,9 +135,12 @@ class WorldCounters:
 
     Attributes:
         steps: Physics steps taken.
-        torque_saturations: Steps on which a commanded torque exceeded τmax and was clipped.
+        torque_saturations: Commands (calls of :meth:`World.step`) with a torque beyond τmax,
+            clipped before they reached the actuators.
         crush_events: Times an object's crush limit was first exceeded.
         drop_events: Objects dropped.
+        events: The world's events (pushes, crushes, drops), each a dict with ``t`` [s] and
+            ``event``.
     """
 
     steps: int = 0

@@ -2,37 +2,43 @@
 Load the Panda and compute its forward kinematics
 =================================================
 
-The Franka Panda's URDF ships inside the ``example-robot-data`` wheel. Here Pinocchio builds the
-kinematic model from it, computes the forward kinematics at a neutral pose and reports where the
-tool centre point (TCP, the frame ``panda_hand_tcp`` between the fingertips) is. A 3-D stick plot
-shows the joint origins.
-
-adaptarm's own loader (:mod:`adaptarm.models`) will take the place of the path look-up below.
+adaptarm builds the Franka Panda from one URDF, the one that ships inside the
+``example-robot-data`` wheel, into two engines: Pinocchio for the controllers' kinematics and
+dynamics, MuJoCo for the physics (:mod:`adaptarm.models.robot`). Here we load both, compute the
+forward kinematics at a neutral pose, check it against Franka's published Denavit–Hartenberg
+parameters, measure how closely the two engines agree, and draw the arm as a stick figure.
 """
 
-import importlib.metadata
 from pathlib import Path
 
 import matplotlib.pyplot as plt
+import mujoco
 import numpy as np
 import pinocchio as pin
 
-# %%
-# Find the URDF
-# -------------
-# The wheel installs its data under ``<site-packages>/cmeel.prefix/share/example-robot-data``;
-# the package metadata lists every installed file, so no path is guessed.
-
-URDF_SUFFIX = "robots/panda_description/urdf/panda.urdf"
-dist = importlib.metadata.distribution("example-robot-data")
-urdf_path = next(
-    Path(dist.locate_file(f)) for f in dist.files or [] if str(f).endswith(URDF_SUFFIX)
+from adaptarm.models import constants as C
+from adaptarm.models.robot import (
+    RobotConfig,
+    build_pinocchio_model,
+    build_robot_model,
+    panda_urdf_path,
 )
-print("URDF:", urdf_path.relative_to(Path(dist.locate_file(""))))
 
-model = pin.buildModelFromUrdf(str(urdf_path))
+# %%
+# Load the model
+# --------------
+# :func:`~adaptarm.models.robot.panda_urdf_path` finds ``panda.urdf`` through the installed
+# package's file list, so no path is guessed. :func:`~adaptarm.models.robot.build_pinocchio_model`
+# reads it and writes the joint parameters of :class:`~adaptarm.models.robot.RobotConfig`
+# (rotor armature, viscous damping, Coulomb friction) into the model.
+
+urdf_path = panda_urdf_path()
+print("URDF:", Path(*urdf_path.parts[-4:]))
+
+model = build_pinocchio_model()
 data = model.createData()
 print(f"{model.name}: nq = {model.nq} (7 arm joints + 2 fingers), {model.nframes} frames")
+print("armature [kg m^2]:", RobotConfig().armature)
 
 # %%
 # Forward kinematics
@@ -42,7 +48,7 @@ print(f"{model.name}: nq = {model.nq} (7 arm joints + 2 fingers), {model.nframes
 q = np.array([0.0, -0.785, 0.0, -2.356, 0.0, 1.571, 0.785, 0.04, 0.04])
 pin.framesForwardKinematics(model, data, q)
 
-tcp = model.getFrameId("panda_hand_tcp")
+tcp = model.getFrameId(C.TCP_FRAME)
 T_world_tcp = data.oMf[tcp]
 np.set_printoptions(precision=4, suppress=True)
 print("T_world_tcp.translation [m]:", T_world_tcp.translation)
@@ -90,6 +96,55 @@ flange = model.getFrameId("panda_link8")
 err_flange = np.abs(T_0_flange - data.oMf[flange].homogeneous).max()
 err_tcp = np.abs(T_0_flange @ T_flange_tcp.homogeneous - T_world_tcp.homogeneous).max()
 print(f"DH vs Pinocchio: flange {err_flange:.1e}, TCP {err_tcp:.1e} (largest entry difference)")
+assert err_flange < 1e-9 and err_tcp < 1e-9
+
+# %%
+# The same robot in MuJoCo
+# ------------------------
+# :func:`~adaptarm.models.robot.build_robot_model` compiles the MuJoCo model from the same URDF
+# text, with the same joint parameters. Over 200 random configurations we compare every link's
+# pose, the joint-space mass matrix :math:`M(q)` (armature included in both) and the bias
+# torques :math:`C(q, \dot q)\,\dot q + g(q)`, at a random velocity and at rest (gravity
+# alone). ``tests/test_robot.py`` asserts the same comparisons with tolerances of 1e-6; the
+# engines agree to round-off.
+
+mj_model = build_robot_model()
+mj_data = mujoco.MjData(mj_model)
+rng = np.random.default_rng(0)
+M_mj = np.zeros((model.nv, model.nv))
+worst = dict.fromkeys(
+    ["position [m]", "rotation [rad]", "M(q) (relative)", "bias (relative)", "g(q) (relative)"], 0.0
+)
+bodies = {name: (model.getFrameId(name), mj_model.body(name).id) for name in C.LINKS}
+for q_rand in rng.uniform(model.lowerPositionLimit, model.upperPositionLimit, (200, model.nq)):
+    v_rand = rng.normal(0.0, 1.0, model.nv)
+    mj_data.qpos[:], mj_data.qvel[:] = q_rand, v_rand
+    mujoco.mj_forward(mj_model, mj_data)
+    pin.framesForwardKinematics(model, data, q_rand)
+    for frame, body in bodies.values():
+        T = data.oMf[frame]
+        R_mj = mj_data.xmat[body].reshape(3, 3)
+        err_p = np.abs(T.translation - mj_data.xpos[body]).max()
+        err_r = np.linalg.norm(pin.log3(T.rotation.T @ R_mj))
+        worst["position [m]"] = max(worst["position [m]"], err_p)
+        worst["rotation [rad]"] = max(worst["rotation [rad]"], err_r)
+    mujoco.mj_fullM(mj_model, mj_data, M_mj)
+    M_pin = pin.crba(model, data, q_rand)
+    M_pin = np.triu(M_pin) + np.triu(M_pin, 1).T  # CRBA fills the upper triangle
+    err_m = np.abs(M_mj - M_pin).max() / np.abs(M_pin).max()
+    bias = pin.rnea(model, data, q_rand, v_rand, np.zeros(model.nv))
+    err_b = np.abs(mj_data.qfrc_bias - bias).max() / np.abs(bias).max()
+    mj_data.qvel[:] = 0.0
+    mujoco.mj_forward(mj_model, mj_data)  # at rest the bias torques are gravity alone
+    g = pin.computeGeneralizedGravity(model, data, q_rand)
+    err_g = np.abs(mj_data.qfrc_bias - g).max() / np.abs(g).max()
+    worst["M(q) (relative)"] = max(worst["M(q) (relative)"], err_m)
+    worst["bias (relative)"] = max(worst["bias (relative)"], err_b)
+    worst["g(q) (relative)"] = max(worst["g(q) (relative)"], err_g)
+
+for name, value in worst.items():
+    print(f"worst {name:16s} {value:.1e}")
+assert max(worst.values()) < 1e-6
 
 # %%
 # The arm as a stick figure
@@ -97,7 +152,8 @@ print(f"DH vs Pinocchio: flange {err_flange:.1e}, TCP {err_tcp:.1e} (largest ent
 # ``data.oMi[i]`` is the placement of joint ``i`` in the world frame; index 0 is the universe.
 # The two finger joints sit on the hand and are left out.
 
-arm_joints = [model.getJointId(f"panda_joint{i}") for i in range(1, 8)]
+pin.framesForwardKinematics(model, data, q)
+arm_joints = [model.getJointId(name) for name in C.ARM_JOINTS]
 points = np.array(
     [np.zeros(3)] + [data.oMi[j].translation for j in arm_joints] + [T_world_tcp.translation]
 )
@@ -105,7 +161,7 @@ points = np.array(
 fig = plt.figure(figsize=(5, 5))
 ax = fig.add_subplot(projection="3d")
 ax.plot(*points.T, "-o", color="tab:blue", markersize=4)
-ax.scatter(*T_world_tcp.translation, color="tab:red", s=40, label="panda_hand_tcp")
+ax.scatter(*T_world_tcp.translation, color="tab:red", s=40, label=C.TCP_FRAME)
 for i, p in enumerate(points[1:-1], start=1):
     ax.text(*p, f" {i}", fontsize=8)
 ax.set(xlabel="x [m]", ylabel="y [m]", zlabel="z [m]", title="Panda joint origins")

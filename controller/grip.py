@@ -1,0 +1,625 @@
+r"""Grip-force allocation for a parallel-jaw (two-finger) grasp, as a small QP.
+
+Each finger :math:`i \in \{1, 2\}` touches the object at a point :math:`p_i` (relative to the
+object's centre of mass) and pushes with a force :math:`f_i = R_i \phi_i`, where
+:math:`\phi_i = (f_{t1}, f_{t2}, f_n)` is given in the contact frame :math:`R_i = [t_1\; t_2\; n]`
+whose normal :math:`n` points **into** the object. The hand carries the object through a planned
+transport acceleration :math:`a` under gravity :math:`g`, so the contacts must supply
+
+.. math::
+
+    \sum_i f_i = s\, m (a - g) =: L, \qquad
+    \sum_i p_i \times f_i + \tau_i n_i = 0
+
+(Newton's law with the safety margin :math:`s \ge 1` on the load; no angular acceleration, and
+gravity has no moment about the centre of mass). :math:`\tau_i` is the torsional friction moment
+about the normal, present only when ``GripConfig.patch_radius`` > 0 (soft-finger contacts).
+
+Friction cones :math:`\lVert f_t \rVert \le \mu f_n` are replaced by inscribed pyramids of ``k``
+facets, :math:`d_j^\top f_t \le \mu \cos(\pi/k)\, f_n` with facet normals
+:math:`d_j = (\cos\theta_j, \sin\theta_j)`, :math:`\theta_j = \pi/k + 2\pi j/k`. The pyramid's edge
+:math:`\theta = 0` is turned along the tangential load, where the inscribed pyramid is exact. With
+torsion each facet becomes :math:`d_j^\top f_t / (\mu\cos(\pi/k)) \pm \tau/\gamma \le f_n`,
+:math:`\gamma = \tfrac23 \mu r` (uniform pressure on a disc of radius :math:`r`): a polytope inside
+the elliptic limit surface.
+
+The QP, over :math:`x = (\phi_1, \phi_2[, \tau_1, \tau_2])`:
+
+.. math::
+
+    \min_x \tfrac12 \sum_i f_{n,i}^2 + \tfrac\epsilon2 \lVert x_{\lnot n} \rVert^2
+    \quad\text{s.t.}\quad A x = b,\; G x \le 0,\; 0 \le f_{n,i} \le F_\max,
+
+with :math:`F_\max = \min(\text{crush force}, \text{gripper force limit})`. Minimising the squared
+normal forces minimises the squeeze; :math:`\epsilon` keeps the Hessian positive definite.
+
+For the common pinch, contacts on the grasp axis :math:`\hat a` at signed distances
+:math:`s_1 > 0 > s_2` from the centre of mass, the minimum has a closed form
+(:func:`required_squeeze_force`). The moment balance splits the tangential load
+:math:`L_t = \lVert L - (L\cdot\hat a)\hat a \rVert` as :math:`f_{t,1} = -s_2 L_t/(s_1 - s_2)`,
+:math:`f_{t,2} = s_1 L_t/(s_1 - s_2)`; the axial load :math:`L_a = L\cdot\hat a` is the difference
+of the normals, :math:`f_{n,2} - f_{n,1} = L_a`; hence
+:math:`f_{n,1} = \max(f_{t,1}/\mu,\; f_{t,2}/\mu - L_a)`, :math:`f_{n,2} = f_{n,1} + L_a`. In the
+symmetric case with a purely tangential load this is
+:math:`f_n = s\, m \lVert a - g \rVert / (2\mu)`.
+"""
+
+from __future__ import annotations
+
+import functools
+import math
+from dataclasses import dataclass, field
+from typing import NamedTuple
+
+import numpy as np
+import numpy.typing as npt
+from proxsuite import proxqp
+
+from adaptarm._schema import as_float, as_int, as_str, set_field
+from adaptarm.errors import ConfigError, InfeasibleTask, NoSolutionFound
+from adaptarm.models.catalog import Material
+from adaptarm.models.limits import PANDA_LIMITS
+
+__all__ = [
+    "GripConfig",
+    "GripInfeasible",
+    "GripProblem",
+    "GripQp",
+    "GripSolution",
+    "GripTask",
+    "build_grip_allocation",
+    "required_squeeze_force",
+    "solve_grip",
+]
+
+FloatArray = npt.NDArray[np.float64]
+
+_STANDARD_GRAVITY = 9.81  # [m/s^2]
+_BALANCE_TOL = 1e-6  # [N], [N m]: wrench residual accepted as balanced
+
+
+class GripInfeasible(InfeasibleTask):
+    """The object cannot be held: the required squeeze exceeds a limit, or no squeeze helps.
+
+    Attributes:
+        code: ``"too_fragile"`` (the crush limit binds), ``"grip_force_limit"`` (the gripper's
+            force limit binds) or ``"unbalanced_moment"`` (point contacts cannot resist the
+            moment of an off-axis centre of mass).
+        required: Squeeze force needed per finger [N] (for ``unbalanced_moment``: the moment
+            [N m] the contacts cannot balance).
+        limit: The limit it exceeds [N] (0 for ``unbalanced_moment``).
+    """
+
+    def __init__(self, code: str, message: str, *, required: float, limit: float) -> None:
+        self.required = required
+        self.limit = limit
+        super().__init__(code, message)
+
+
+@dataclass(frozen=True, kw_only=True)
+class GripConfig:
+    """How conservatively to grip.
+
+    Attributes:
+        safety_margin: Factor ≥ 1 on the load the contacts must carry [-].
+        cone_facets: Facets of each linearised friction pyramid (≥ 3; 4 or 8 are usual).
+        gripper_force_max: The hand's largest squeeze force per finger [N].
+        patch_radius: Radius of the soft-finger contact patch [m]; 0 gives point contacts, which
+            cannot resist a moment about the line through both contacts.
+        regularization: Weight ε of the tangential and torsional terms in the cost [-].
+        eps_abs: proxsuite's absolute tolerance [N].
+    """
+
+    safety_margin: float = 1.5  # [-]
+    cone_facets: int = 4
+    gripper_force_max: float = PANDA_LIMITS.gripper_force_max  # [N]
+    patch_radius: float = 0.0  # [m]
+    regularization: float = 1e-6  # [-]
+    eps_abs: float = 1e-9  # [N]
+
+    def __post_init__(self) -> None:
+        set_field(
+            self, "safety_margin", as_float(self.safety_margin, field="safety_margin", lo=1.0)
+        )
+        set_field(self, "cone_facets", as_int(self.cone_facets, field="cone_facets", lo=3, hi=64))
+        set_field(
+            self,
+            "gripper_force_max",
+            as_float(self.gripper_force_max, field="gripper_force_max", positive=True),
+        )
+        set_field(
+            self, "patch_radius", as_float(self.patch_radius, field="patch_radius", lo=0, hi=0.05)
+        )
+        for name in ("regularization", "eps_abs"):
+            set_field(self, name, as_float(getattr(self, name), field=name, positive=True))
+
+
+def _vector(value: npt.ArrayLike, name: str, shape: tuple[int, ...]) -> FloatArray:
+    try:
+        arr = np.array(value, dtype=np.float64)
+    except (TypeError, ValueError) as err:
+        raise ConfigError(
+            f"expected numbers, got {value!r}", field=name, value=value, allowed=f"shape {shape}"
+        ) from err
+    if arr.shape != shape:
+        raise ConfigError(
+            f"shape {arr.shape}, expected {shape}", field=name, value=value, allowed=f"{shape}"
+        )
+    if not np.all(np.isfinite(arr)):
+        raise ConfigError("must be finite (NaN and Inf are not allowed)", field=name, value=value)
+    arr.setflags(write=False)
+    return arr
+
+
+def _unit(arr: FloatArray, name: str) -> FloatArray:
+    norms = np.linalg.norm(arr, axis=-1, keepdims=True)
+    if np.any(norms < 1e-9):
+        raise ConfigError("must be non-zero", field=name, value=arr, allowed="‖v‖ > 0")
+    out = arr / norms
+    out.setflags(write=False)
+    return out
+
+
+# eq=False: several fields are arrays.
+@dataclass(frozen=True, kw_only=True, eq=False)
+class GripTask:
+    """What to hold and how it will be moved; every vector in one frame (the world's).
+
+    Attributes:
+        mass: Object mass [kg], > 0.
+        friction: Coulomb friction coefficient μ between the pads and the object [-], > 0.
+        crush_force: Largest normal force one contact may exert on the object [N], > 0.
+        width: Distance between the two contacts [m] (the object's width across the grasp).
+        acceleration: Largest planned transport acceleration of the object (3) [m/s^2].
+        gravity: Gravity (3) [m/s^2].
+        grasp_axis: Direction from finger 2 to finger 1 (3), the gripper's y axis; normalised.
+        com_offset: Centre of mass relative to the midpoint between the contacts (3) [m].
+        contact_points: Optional (2, 3) contact points relative to the centre of mass [m];
+            overrides ``width``/``grasp_axis``/``com_offset`` (with ``contact_normals``).
+        contact_normals: Optional (2, 3) contact normals pointing into the object; normalised.
+        name: Object name for messages.
+    """
+
+    mass: float  # [kg]
+    friction: float  # [-]
+    crush_force: float  # [N]
+    width: float = 0.04  # [m]
+    acceleration: FloatArray = field(default_factory=lambda: np.zeros(3))  # [m/s^2]
+    gravity: FloatArray = field(
+        default_factory=lambda: np.array([0.0, 0.0, -_STANDARD_GRAVITY])
+    )  # [m/s^2]
+    grasp_axis: FloatArray = field(default_factory=lambda: np.array([0.0, 1.0, 0.0]))
+    com_offset: FloatArray = field(default_factory=lambda: np.zeros(3))  # [m]
+    contact_points: FloatArray | None = None  # [m]
+    contact_normals: FloatArray | None = None
+    name: str = "object"
+
+    def __post_init__(self) -> None:
+        set_field(self, "mass", as_float(self.mass, field="mass", positive=True))
+        set_field(self, "friction", as_float(self.friction, field="friction", positive=True))
+        set_field(
+            self, "crush_force", as_float(self.crush_force, field="crush_force", positive=True)
+        )
+        set_field(self, "width", as_float(self.width, field="width", positive=True, hi=1.0))
+        for name in ("acceleration", "gravity", "com_offset"):
+            set_field(self, name, _vector(getattr(self, name), name, (3,)))
+        set_field(
+            self, "grasp_axis", _unit(_vector(self.grasp_axis, "grasp_axis", (3,)), "grasp_axis")
+        )
+        if (self.contact_points is None) != (self.contact_normals is None):
+            raise ConfigError(
+                "give both contact_points and contact_normals, or neither",
+                field="contact_points" if self.contact_points is None else "contact_normals",
+            )
+        if self.contact_points is not None:
+            set_field(
+                self, "contact_points", _vector(self.contact_points, "contact_points", (2, 3))
+            )
+            normals = _vector(self.contact_normals, "contact_normals", (2, 3))
+            set_field(self, "contact_normals", _unit(normals, "contact_normals"))
+        set_field(self, "name", as_str(self.name, field="name"))
+        if self.contact_points is not None and self.contact_normals is not None:
+            points, normals = self.contact_points, self.contact_normals
+        else:
+            half = 0.5 * self.width * self.grasp_axis
+            points = np.stack([half, -half]) - self.com_offset
+            normals = np.stack([-self.grasp_axis, self.grasp_axis])
+        points.setflags(write=False)
+        normals.setflags(write=False)
+        # Derived once here (the task is frozen), read by every build.
+        object.__setattr__(self, "_points", points)
+        object.__setattr__(self, "_normals", normals)
+        object.__setattr__(self, "_skews", np.stack([_skew(points[0]), _skew(points[1])]))
+
+    @classmethod
+    def from_material(cls, material: Material, mass: float, **kwargs: object) -> GripTask:
+        """A task for an object of ``material`` (friction and crush force) weighing ``mass`` [kg].
+
+        Args:
+            material: Catalog material.
+            mass: Object mass [kg].
+            **kwargs: Further :class:`GripTask` fields; ``name`` defaults to the material's.
+        """
+        kwargs.setdefault("name", material.name)
+        return cls(
+            mass=mass,
+            friction=material.friction,
+            crush_force=material.crush_force,
+            **kwargs,  # type: ignore[arg-type]
+        )
+
+    def contacts(self) -> tuple[FloatArray, FloatArray]:
+        """Contact points relative to the centre of mass (2, 3) [m] and inward normals (2, 3)."""
+        return self._points, self._normals  # type: ignore[attr-defined]
+
+    def load(self, config: GripConfig) -> FloatArray:
+        """The force the contacts must supply, s·m·(a − g) (3) [N]."""
+        return config.safety_margin * self.mass * (self.acceleration - self.gravity)
+
+
+class GripProblem(NamedTuple):
+    r"""The allocation QP: min ½xᵀHx + cᵀx s.t. A x = b, G x ≤ h.
+
+    Variables ``x = (f_t1, f_t2, f_n)`` of finger 1, then of finger 2, in their contact frames
+    [N], then (soft fingers only) the torsion moments ``τ_1, τ_2`` [N m].
+
+    Attributes:
+        H: Hessian (n, n), diagonal, positive definite.
+        c: Linear term (n,), zero.
+        A: Wrench map (6, n): rows 0–2 force, rows 3–5 moment about the centre of mass.
+        b: Wrench to supply (6,): ``(s·m·(a − g), 0)`` [N], [N m].
+        G: Friction pyramid facets (``2k`` rows per contact with torsion, else ``k``), then two
+            rows selecting the normal forces. The facets imply ``f_n ≥ 0``.
+        h: Zeros for the facets, then ``force_limit`` twice [N].
+        frames: Contact frames (2, 3, 3), columns ``[t1 t2 n]``, n into the object.
+        points: Contact points relative to the centre of mass (2, 3) [m].
+        normal_index: Indices of the two normal forces in x.
+        force_limit: min(crush force, gripper force limit) [N].
+        task: The task it was built from.
+        config: The configuration it was built with.
+    """
+
+    H: FloatArray
+    c: FloatArray
+    A: FloatArray
+    b: FloatArray
+    G: FloatArray
+    h: FloatArray
+    frames: FloatArray
+    points: FloatArray
+    normal_index: tuple[int, int]
+    force_limit: float
+    task: GripTask
+    config: GripConfig
+
+
+class GripSolution(NamedTuple):
+    """Contact forces that hold the object.
+
+    Attributes:
+        forces: Force of each finger on the object, world frame (2, 3) [N].
+        normal_forces: Normal (squeeze) force of each finger (2,) [N].
+        tangential_forces: Magnitude of each finger's friction force (2,) [N].
+        torsion: Torsional friction moment about each normal (2,) [N m] (0 for point contacts).
+        squeeze_force: Force per finger the hand must command, the larger normal force [N].
+        force_limit: min(crush force, gripper force limit) [N].
+        force_margin: ``force_limit / squeeze_force`` (≥ 1): headroom before a limit [-].
+        friction_usage: ``‖f_t‖ / (μ f_n)`` per finger (≤ 1 inside the cone) [-].
+        wrench_residual: ``‖A x − b‖_∞`` [N, N m].
+        status: proxsuite's status.
+    """
+
+    forces: FloatArray
+    normal_forces: FloatArray
+    tangential_forces: FloatArray
+    torsion: FloatArray
+    squeeze_force: float
+    force_limit: float
+    force_margin: float
+    friction_usage: FloatArray
+    wrench_residual: float
+    status: str
+
+
+def _skew(p: FloatArray) -> FloatArray:
+    """The matrix [p]× with [p]× v = p × v."""
+    return np.array([[0.0, -p[2], p[1]], [p[2], 0.0, -p[0]], [-p[1], p[0], 0.0]])
+
+
+def _contact_frame(n: list[float], load: list[float]) -> list[list[float]]:
+    """Frame [t1 t2 n] (rows of the transpose) with t1 along the load's tangential part at n.
+
+    Plain Python floats: for 3-vectors this is several times faster than numpy calls.
+    """
+    ln = load[0] * n[0] + load[1] * n[1] + load[2] * n[2]
+    t = [load[0] - ln * n[0], load[1] - ln * n[1], load[2] - ln * n[2]]
+    norm = math.sqrt(t[0] ** 2 + t[1] ** 2 + t[2] ** 2)
+    if norm < 1e-9 * max(1.0, math.sqrt(load[0] ** 2 + load[1] ** 2 + load[2] ** 2)):
+        # No tangential load here: any tangent; take the axis least aligned with the normal.
+        j = min(range(3), key=lambda i: abs(n[i]))
+        t = [-n[j] * n[0], -n[j] * n[1], -n[j] * n[2]]
+        t[j] += 1.0
+        norm = math.sqrt(t[0] ** 2 + t[1] ** 2 + t[2] ** 2)
+    t = [t[0] / norm, t[1] / norm, t[2] / norm]
+    t2 = [n[1] * t[2] - n[2] * t[1], n[2] * t[0] - n[0] * t[2], n[0] * t[1] - n[1] * t[0]]
+    return [t, t2, n]
+
+
+def _contact_frames(normals: FloatArray, load: FloatArray) -> FloatArray:
+    """Frames (2, 3, 3), columns [t1 t2 n]: t1 along the load's tangential part at each contact."""
+    lo = load.tolist()
+    rows = [_contact_frame(n, lo) for n in normals.tolist()]
+    return np.array(rows).transpose(0, 2, 1)
+
+
+def build_grip_allocation(task: GripTask, config: GripConfig | None = None) -> GripProblem:
+    """Build the grip-force QP for ``task`` (see the module docstring for the model).
+
+    Args:
+        task: Object, contacts and motion.
+        config: Margins and limits; defaults to :class:`GripConfig`'s.
+
+    Returns:
+        The QP, ready for :func:`solve_grip`.
+    """
+    config = config or GripConfig()
+    points, normals = task.contacts()
+    load = task.load(config)
+    soft = config.patch_radius > 0.0
+    n = 8 if soft else 6
+    frames = _contact_frames(normals, load)
+
+    A = np.zeros((6, n))
+    A[:3, 0:3] = frames[0]
+    A[:3, 3:6] = frames[1]
+    A[3:, :6] = np.concatenate(task._skews @ frames, axis=1)  # type: ignore[attr-defined]
+    if soft:
+        A[3:, 6:8] = normals.T
+    b = np.zeros(6)
+    b[:3] = load
+
+    k = config.cone_facets
+    mu_c = task.friction * math.cos(math.pi / k)  # inscribed pyramid
+    facet = _facets(k).copy()
+    facet[:, 2] = -mu_c
+    signs = (1.0, -1.0) if soft else (1.0,)
+    rows = k * len(signs)  # facet rows per contact
+    G = np.zeros((2 * rows + 2, n))
+    h = np.zeros(2 * rows + 2)
+    for i in range(2):
+        for j, sign in enumerate(signs):
+            block = slice(i * rows + j * k, i * rows + (j + 1) * k)
+            G[block, 3 * i : 3 * i + 3] = facet
+            if soft:
+                gamma = 2.0 / 3.0 * task.friction * config.patch_radius  # [m]
+                G[block, 6 + i] = sign * mu_c / gamma
+    force_limit = min(task.crush_force, config.gripper_force_max)
+    normal_index = (2, 5)
+    G[-2, normal_index[0]] = G[-1, normal_index[1]] = 1.0
+    h[-2:] = force_limit
+    H = np.full(n, config.regularization)
+    H[list(normal_index)] = 1.0
+    return GripProblem(
+        H=np.diag(H),
+        c=np.zeros(n),
+        A=A,
+        b=b,
+        G=G,
+        h=h,
+        frames=frames,
+        points=points,
+        normal_index=normal_index,
+        force_limit=force_limit,
+        task=task,
+        config=config,
+    )
+
+
+@functools.cache
+def _facets(k: int) -> FloatArray:
+    """Facet normals (cos θ_j, sin θ_j, 0), θ_j = π/k + 2πj/k: edge θ = 0 along t1."""
+    theta = np.pi / k + 2.0 * np.pi * np.arange(k) / k
+    out = np.column_stack([np.cos(theta), np.sin(theta), np.zeros(k)])
+    out.setflags(write=False)
+    return out
+
+
+def required_squeeze_force(task: GripTask, config: GripConfig | None = None) -> float | None:
+    r"""Closed-form squeeze force per finger [N] for contacts on the grasp axis.
+
+    Valid when both contacts lie on one line through the centre of mass with opposite inward
+    normals along it (the default pinch with ``com_offset`` along ``grasp_axis``); see the
+    module docstring for the formula. Independent of the pyramid: its edge is turned along the
+    tangential load, where it touches the true cone.
+
+    Returns:
+        ``max(f_n,1, f_n,2)`` [N], or ``None`` when the geometry is not of that kind.
+    """
+    config = config or GripConfig()
+    points, normals = task.contacts()
+    axis = -normals[0]
+    on_axis = np.linalg.norm(np.cross(points, axis), axis=1)
+    if np.max(on_axis) > 1e-9 or np.linalg.norm(normals[1] - axis) > 1e-9:
+        return None
+    s1, s2 = float(points[0] @ axis), float(points[1] @ axis)
+    if not s1 > 0.0 > s2:
+        return None
+    load = task.load(config)
+    L_a = float(load @ axis)
+    L_t = float(np.linalg.norm(load - L_a * axis))
+    mu = task.friction
+    f_t1, f_t2 = -s2 * L_t / (s1 - s2), s1 * L_t / (s1 - s2)
+    f_n1 = max(f_t1 / mu, f_t2 / mu - L_a, 0.0)
+    return max(f_n1, f_n1 + L_a)
+
+
+class GripQp:
+    """A proxsuite dense QP (equalities and inequalities) initialised once per shape.
+
+    Settings that differ from proxsuite's defaults, each for a reason seen on this problem:
+
+    * ``eps_primal_inf`` = 0 (infeasibility detection off): with the default 1e-4 proxsuite 0.8
+      declared about 4 % of feasible random grasps primal infeasible after a few iterations, and
+      still 0.25–1 % with 1e-12. Infeasibility is diagnosed here instead (:func:`solve_grip`);
+    * ``default_mu_in`` = 1e-4, ``default_mu_eq`` = 1e-6 (proximal parameters): 6 iterations
+      instead of 10, and no failure on 800 random grasps (4 and 8 facets);
+    * no initial guess: warm-starting from the previous, different grasp made things worse;
+    * no box constraints (the bounds are rows of ``G``): boxes with infinite entries cost
+      2× the time.
+
+    Args:
+        eps_abs: Absolute tolerance [N].
+        max_iter: Iteration cap (reached only when the QP has no solution).
+    """
+
+    def __init__(self, eps_abs: float = 1e-9, max_iter: int = 200) -> None:
+        self.eps_abs = eps_abs
+        self.max_iter = max_iter
+        # One solver per shape: the relaxed and the limited QP differ by two rows.
+        self._qps: dict[tuple[int, int, int], tuple[proxqp.dense.QP, FloatArray]] = {}
+
+    def solve(
+        self,
+        H: FloatArray,
+        c: FloatArray,
+        A: FloatArray,
+        b: FloatArray,
+        G: FloatArray,
+        h: FloatArray,
+    ) -> tuple[FloatArray, str]:
+        """Solve ``min ½xᵀHx + cᵀx s.t. Ax = b, Gx ≤ h``.
+
+        Returns:
+            The solution and proxsuite's status name (``"PROXQP_SOLVED"`` on success).
+        """
+        shape = (len(c), len(b), len(h))
+        if shape not in self._qps:
+            qp = proxqp.dense.QP(*shape, False)
+            qp.settings.eps_abs = self.eps_abs
+            qp.settings.eps_rel = 0.0
+            qp.settings.max_iter = self.max_iter
+            qp.settings.eps_primal_inf = 0.0
+            qp.settings.default_mu_in = 1e-4
+            qp.settings.default_mu_eq = 1e-6
+            qp.settings.initial_guess = proxqp.InitialGuess.NO_INITIAL_GUESS
+            l_in = np.full(len(h), -1e20)  # proxsuite's "no lower bound" on G x
+            qp.init(H, c, A, b, G, l_in, h)
+            self._qps[shape] = (qp, l_in)
+        else:
+            qp, l_in = self._qps[shape]
+            qp.update(H=H, g=c, A=A, b=b, C=G, l=l_in, u=h)
+        qp.solve()
+        results = qp.results
+        return results.x.copy(), results.info.status.name
+
+
+def _describe(task: GripTask, config: GripConfig) -> str:
+    accel = float(np.linalg.norm(task.acceleration))
+    return (
+        f"to hold {task.mass:g} kg at μ {task.friction:g} with margin {config.safety_margin:g} "
+        f"and {accel:g} m/s² transport acceleration"
+    )
+
+
+def _solution(problem: GripProblem, x: FloatArray, status: str) -> GripSolution:
+    i1, i2 = problem.normal_index
+    forces = np.stack([problem.frames[0] @ x[0:3], problem.frames[1] @ x[3:6]])
+    xs = x.tolist()
+    normal = [xs[i1], xs[i2]]
+    tangential = [math.hypot(xs[0], xs[1]), math.hypot(xs[3], xs[4])]
+    mu = problem.task.friction
+    usage = [t / (mu * f) if f > 0 else 0.0 for t, f in zip(tangential, normal, strict=True)]
+    squeeze = max(normal)
+    return GripSolution(
+        forces=forces,
+        normal_forces=np.array(normal),
+        tangential_forces=np.array(tangential),
+        torsion=np.array(xs[6:8] if len(xs) == 8 else [0.0, 0.0]),
+        squeeze_force=squeeze,
+        force_limit=problem.force_limit,
+        force_margin=problem.force_limit / squeeze if squeeze > 0 else math.inf,
+        friction_usage=np.array(usage),
+        wrench_residual=float(np.max(np.abs(problem.A @ x - problem.b))),
+        status=status,
+    )
+
+
+def solve_grip(problem: GripProblem, *, qp: GripQp | None = None) -> GripSolution:
+    """Solve the grip-force QP, or explain why the object cannot be held.
+
+    The QP is first solved without the two force-limit rows: if that optimum stays
+    under ``force_limit`` it is also the optimum of the limited problem, so the common case costs
+    one solve. Otherwise, for contacts on one axis through the centre of mass, that optimum's
+    squeeze is also the least possible largest normal force (the other finger's force is fixed by
+    the axial balance), so no squeeze under the limit exists; for other geometries the limited QP
+    is tried before giving up.
+
+    Args:
+        problem: From :func:`build_grip_allocation`.
+        qp: Solver to re-use between calls; a fresh one if ``None``.
+
+    Returns:
+        The contact forces.
+
+    Raises:
+        GripInfeasible: ``too_fragile`` or ``grip_force_limit`` when the required squeeze per
+            finger exceeds the crush or the gripper's limit; ``unbalanced_moment`` when point
+            contacts cannot balance the load's moment whatever the squeeze.
+        NoSolutionFound: If proxsuite fails for another reason.
+    """
+    qp = qp or GripQp(problem.config.eps_abs)
+    i1, i2 = problem.normal_index
+    args = (problem.H, problem.c, problem.A, problem.b)
+    x, status = qp.solve(*args, problem.G[:-2], problem.h[:-2])
+    if status != "PROXQP_SOLVED" or _residual(problem, x) > _BALANCE_TOL:
+        _raise_unbalanced(problem, status)
+    required = max(float(x[i1]), float(x[i2]))
+    if required <= problem.force_limit * (1.0 + 1e-9):
+        return _solution(problem, x, status)
+    task, config = problem.task, problem.config
+    if required_squeeze_force(task, config) is None:
+        x_b, status_b = qp.solve(*args, problem.G, problem.h)
+        if status_b == "PROXQP_SOLVED" and _residual(problem, x_b) <= _BALANCE_TOL:
+            return _solution(problem, x_b, status_b)
+    if task.crush_force <= config.gripper_force_max:
+        code, what = "too_fragile", f"its crush limit is {task.crush_force:g} N"
+    else:
+        code, what = (
+            "grip_force_limit",
+            f"the gripper's force limit is {config.gripper_force_max:g} N",
+        )
+    raise GripInfeasible(
+        code,
+        f"{task.name} needs {required:.1f} N per finger {_describe(task, config)}, but {what}",
+        required=required,
+        limit=problem.force_limit,
+    )
+
+
+def _residual(problem: GripProblem, x: FloatArray) -> float:
+    """Largest violation of the wrench balance and of the friction facets [N, N m]."""
+    balance = float(np.max(np.abs(problem.A @ x - problem.b)))
+    facets = float(np.max(problem.G[:-2] @ x))
+    return max(balance, facets)
+
+
+def _raise_unbalanced(problem: GripProblem, status: str) -> None:
+    """Raise why the balance failed: an unresolvable moment, or a solver failure."""
+    # Least squares without the cones: what no contact force at all can supply.
+    x, *_ = np.linalg.lstsq(problem.A, problem.b, rcond=None)
+    gap = problem.A @ x - problem.b
+    if float(np.max(np.abs(gap))) > _BALANCE_TOL:
+        moment = float(np.linalg.norm(gap[3:]))
+        task = problem.task
+        raise GripInfeasible(
+            "unbalanced_moment",
+            f"{task.name}: point contacts cannot balance a {moment:.3g} N m moment "
+            f"{_describe(task, problem.config)} (centre of mass off the line through the "
+            "contacts); grasp through the centre of mass or model soft fingers "
+            "(GripConfig.patch_radius > 0)",
+            required=moment,
+            limit=0.0,
+        )
+    raise NoSolutionFound(
+        f"grip-force QP not solved: proxsuite status {status}", problem=problem, status=status
+    )

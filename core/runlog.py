@@ -1,0 +1,124 @@
+"""Run outputs that survive a crash: atomic file writes and a line-by-line event log.
+
+Every file a run writes is either replaced atomically (written to a temporary file in the same
+folder, flushed, then renamed over the target: a reader sees the old or the new file, never half
+of one) or appended one JSON line at a time and flushed (a process killed with SIGKILL leaves
+every line it finished; the kernel keeps flushed data even when the process dies).
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import os
+import tempfile
+from collections.abc import Mapping
+from pathlib import Path
+from typing import IO, Any
+
+
+def _finite(value: Any) -> Any:
+    """JSON-safe copy: NaN and ±Inf become None (JSON has no such numbers)."""
+    if isinstance(value, float):
+        return value if math.isfinite(value) else None
+    if isinstance(value, Mapping):
+        return {str(k): _finite(v) for k, v in value.items()}
+    if isinstance(value, list | tuple):
+        return [_finite(v) for v in value]
+    if hasattr(value, "tolist"):  # numpy arrays and scalars
+        return _finite(value.tolist())
+    return value
+
+
+def to_json(value: Any, *, indent: int | None = None) -> str:
+    """Serialise to strict JSON (no NaN/Inf literals; numpy values converted)."""
+    return json.dumps(_finite(value), indent=indent, allow_nan=False, ensure_ascii=False)
+
+
+def atomic_write_text(path: str | Path, text: str) -> Path:
+    """Write ``text`` to ``path`` atomically (temporary file + fsync + rename).
+
+    Returns:
+        The path written.
+    """
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
+    try:
+        with os.fdopen(fd, "w", encoding="utf-8") as handle:
+            handle.write(text)
+            handle.flush()
+            os.fsync(handle.fileno())
+        os.replace(tmp, path)
+    except BaseException:
+        Path(tmp).unlink(missing_ok=True)
+        raise
+    return path
+
+
+def atomic_write_bytes(path: str | Path, data: bytes) -> Path:
+    """Write ``data`` to ``path`` atomically (temporary file + fsync + rename)."""
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
+    try:
+        with os.fdopen(fd, "wb") as handle:
+            handle.write(data)
+            handle.flush()
+            os.fsync(handle.fileno())
+        os.replace(tmp, path)
+    except BaseException:
+        Path(tmp).unlink(missing_ok=True)
+        raise
+    return path
+
+
+def atomic_write_json(path: str | Path, value: Any) -> Path:
+    """Write ``value`` as indented strict JSON, atomically."""
+    return atomic_write_text(path, to_json(value, indent=2) + "\n")
+
+
+class EventLog:
+    """An append-only JSON-lines log, flushed after every line.
+
+    Args:
+        path: The ``events.jsonl`` file; opened for appending (a resumed run continues it).
+    """
+
+    def __init__(self, path: str | Path) -> None:
+        self.path = Path(path)
+        self.path.parent.mkdir(parents=True, exist_ok=True)
+        self._file: IO[str] | None = open(self.path, "a", encoding="utf-8")  # noqa: SIM115
+        self.count = 0
+
+    def write(self, event: Mapping[str, Any]) -> None:
+        """Append one event (a mapping with at least ``"event"``) as one line, then flush."""
+        if self._file is None:
+            raise ValueError(f"event log {self.path} is closed")
+        self._file.write(to_json(event) + "\n")
+        self._file.flush()
+        self.count += 1
+
+    def close(self) -> None:
+        """Close the file (further writes raise)."""
+        if self._file is not None:
+            self._file.close()
+            self._file = None
+
+    def __enter__(self) -> EventLog:
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.close()
+
+
+def read_events(path: str | Path) -> list[dict[str, Any]]:
+    """Read an ``events.jsonl`` file; a torn last line (the writer was killed) is skipped."""
+    events = []
+    with open(path, encoding="utf-8") as handle:
+        for line in handle:
+            try:
+                events.append(json.loads(line))
+            except json.JSONDecodeError:
+                continue
+    return events
