@@ -37,7 +37,7 @@ def _reach_target(solver: IkSolver) -> pin.SE3:
 
 def _reaching(step: Callable[[np.ndarray], np.ndarray]) -> Callable[[], None]:
     """Wrap ``q → q_next`` into a timed call that restarts the reach every few steps."""
-    state = {"q": np.array(Q_READY), "k": 0}
+    state: dict[str, Any] = {"q": np.array(Q_READY), "k": 0}
 
     def call() -> None:
         if state["k"] == _REACH_STEPS:
@@ -92,7 +92,7 @@ def bench_ik_solve(repeats: int) -> dict[str, Any]:
 
 
 def bench_pink_peer(repeats: int, ours: dict[str, Any]) -> dict[str, Any]:
-    """pink's solve_ik (proxqp through qpsolvers) on the same reaching task, if pink is here."""
+    """Peer: pink's solve_ik (proxqp via qpsolvers) on the same reaching task, if installed."""
     try:
         import pink
         from pink.tasks import FrameTask, PostureTask

@@ -211,7 +211,7 @@ class GripTask:
                 "give both contact_points and contact_normals, or neither",
                 field="contact_points" if self.contact_points is None else "contact_normals",
             )
-        if self.contact_points is not None:
+        if self.contact_points is not None and self.contact_normals is not None:
             set_field(
                 self, "contact_points", _vector(self.contact_points, "contact_points", (2, 3))
             )
@@ -521,7 +521,7 @@ def _describe(task: GripTask, config: GripConfig) -> str:
     )
 
 
-def _solution(problem: GripProblem, x: FloatArray, status: str) -> GripSolution:
+def _solution(problem: GripProblem, x: FloatArray, status: str, balance: float) -> GripSolution:
     i1, i2 = problem.normal_index
     forces = np.stack([problem.frames[0] @ x[0:3], problem.frames[1] @ x[3:6]])
     xs = x.tolist()
@@ -539,7 +539,7 @@ def _solution(problem: GripProblem, x: FloatArray, status: str) -> GripSolution:
         force_limit=problem.force_limit,
         force_margin=problem.force_limit / squeeze if squeeze > 0 else math.inf,
         friction_usage=np.array(usage),
-        wrench_residual=float(np.max(np.abs(problem.A @ x - problem.b))),
+        wrench_residual=balance,
         status=status,
     )
 
@@ -571,16 +571,18 @@ def solve_grip(problem: GripProblem, *, qp: GripQp | None = None) -> GripSolutio
     i1, i2 = problem.normal_index
     args = (problem.H, problem.c, problem.A, problem.b)
     x, status = qp.solve(*args, problem.G[:-2], problem.h[:-2])
-    if status != "PROXQP_SOLVED" or _residual(problem, x) > _BALANCE_TOL:
+    balance, facets = _residual(problem, x)
+    if status != "PROXQP_SOLVED" or max(balance, facets) > _BALANCE_TOL:
         _raise_unbalanced(problem, status)
     required = max(float(x[i1]), float(x[i2]))
     if required <= problem.force_limit * (1.0 + 1e-9):
-        return _solution(problem, x, status)
+        return _solution(problem, x, status, balance)
     task, config = problem.task, problem.config
     if required_squeeze_force(task, config) is None:
         x_b, status_b = qp.solve(*args, problem.G, problem.h)
-        if status_b == "PROXQP_SOLVED" and _residual(problem, x_b) <= _BALANCE_TOL:
-            return _solution(problem, x_b, status_b)
+        balance_b, facets_b = _residual(problem, x_b)
+        if status_b == "PROXQP_SOLVED" and max(balance_b, facets_b) <= _BALANCE_TOL:
+            return _solution(problem, x_b, status_b, balance_b)
     if task.crush_force <= config.gripper_force_max:
         code, what = "too_fragile", f"its crush limit is {task.crush_force:g} N"
     else:
@@ -596,11 +598,10 @@ def solve_grip(problem: GripProblem, *, qp: GripQp | None = None) -> GripSolutio
     )
 
 
-def _residual(problem: GripProblem, x: FloatArray) -> float:
-    """Largest violation of the wrench balance and of the friction facets [N, N m]."""
+def _residual(problem: GripProblem, x: FloatArray) -> tuple[float, float]:
+    """Largest wrench-balance error [N, N m] and largest friction-facet violation [N]."""
     balance = float(np.max(np.abs(problem.A @ x - problem.b)))
-    facets = float(np.max(problem.G[:-2] @ x))
-    return max(balance, facets)
+    return balance, float(np.max(problem.G[:-2] @ x))
 
 
 def _raise_unbalanced(problem: GripProblem, status: str) -> None:

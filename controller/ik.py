@@ -124,7 +124,7 @@ class IkConfig:
     max_iterations: int = 200
     restarts: int = 8
     seed: int = 0
-    eps_abs: float = 1e-9
+    eps_abs: float = 1e-7  # [-]
     q_nominal: tuple[float, ...] = tuple(float(x) for x in Q_READY)  # [rad]
     limits: PandaLimits = PANDA_LIMITS
 
@@ -399,7 +399,7 @@ def _build(
     H.flat[::8] += ws.config.damping + lm  # the diagonal of a 7×7
     position, velocity = _position_limit(q, ws), _velocity_limit(ws)
     # Both limits are boxes; their intersection is what the solver sees.
-    upper = np.minimum(position.h[:7], ws.dq_max)
+    upper = np.minimum(ws.q_hi - q, ws.dq_max)
     lower = np.maximum(ws.q_lo - q, ws.neg_dq_max)
     # From outside the margin band (a measured q), move back inward as fast as allowed.
     np.minimum(lower, upper, out=lower)
@@ -428,7 +428,7 @@ class IkQp:
         eps_abs: Absolute tolerance [-].
     """
 
-    def __init__(self, eps_abs: float = 1e-9) -> None:
+    def __init__(self, eps_abs: float = 1e-7) -> None:
         self.eps_abs = eps_abs
         self._qp: proxqp.dense.QP | None = None
         self._n = -1
@@ -446,9 +446,12 @@ class IkQp:
             qp = proxqp.dense.QP(n, 0, 0, True)
             qp.settings.eps_abs = self.eps_abs
             qp.settings.eps_rel = 0.0
-            # No warm start: a step then depends only on its problem (deterministic results),
-            # and warm starts from the previous step saved nothing measurable here.
-            qp.settings.initial_guess = proxqp.InitialGuess.NO_INITIAL_GUESS
+            # The unconstrained optimum as the first guess (proxsuite's "equality constrained"
+            # guess; there are no equalities) and a smaller proximal parameter: 3 iterations
+            # instead of 9 on reaching steps where the speed bounds bind. A step then depends
+            # only on its problem (deterministic), unlike a warm start from the previous one.
+            qp.settings.initial_guess = proxqp.InitialGuess.EQUALITY_CONSTRAINED_INITIAL_GUESS
+            qp.settings.default_mu_in = 1e-3
             qp.init(H, c, None, None, None, None, None, lower, upper)
             self._qp, self._n = qp, n
         else:
@@ -595,7 +598,7 @@ class IkSolver:
         cfg = self.config
         total = 0
         seeds = self._seeds(start, target)
-        best_score, best = math.inf, None
+        attempts: list[IkProblem] = []  # the last step of each seed
         for seed in seeds:
             q = seed
             history: list[float] = []
@@ -622,9 +625,8 @@ class IkSolver:
                 history.append(score)
                 if len(history) > _STALL_WINDOW and score > _STALL_RATIO * history[-_STALL_WINDOW]:
                     break
-            score = self._score(problem)
-            if best is None or score < best_score:
-                best_score, best = score, problem
+            attempts.append(problem)
+        best = min(attempts, key=self._score)
         raise NoSolutionFound(
             f"pose unreachable: residual {best.position_error:.3g} m, "
             f"{best.orientation_error:.3g} rad after {total} iterations from "

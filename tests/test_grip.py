@@ -53,8 +53,11 @@ def _x(problem, solution) -> np.ndarray:
 def test_cones_and_wrench_balance_hold(
     mass: float, mu: float, accel: list[float], k: int, offset: float
 ) -> None:
-    """The solution lies inside every pyramid facet (hence inside the true cone) and its forces
-    and moments about the centre of mass balance s·m·(a − g) to 1e-6."""
+    """Every pyramid facet holds and the wrench balances to 1e-6.
+
+    Facets (hence the true cone) hold; forces and moments about the centre of mass balance
+    s·m·(a − g), checked from the world-frame forces as well as through A.
+    """
     config = GripConfig(cone_facets=k, gripper_force_max=1e4)
     task = _task(mass, mu, accel, offset)
     problem = build_grip_allocation(task, config)
@@ -78,8 +81,10 @@ def test_cones_and_wrench_balance_hold(
 def test_matches_analytic_minimum(
     mass: float, mu: float, accel: list[float], k: int, offset: float
 ) -> None:
-    """For contacts on the grasp axis the QP's squeeze equals the closed form (1e-6 relative),
-    whatever the number of facets (the pyramid's edge lies along the tangential load)."""
+    """For contacts on the grasp axis the QP's squeeze equals the closed form (1e-6 rel.).
+
+    This holds for 4 and 8 facets: the pyramid's edge lies along the tangential load.
+    """
     config = GripConfig(cone_facets=k, gripper_force_max=1e4)
     task = _task(mass, mu, accel, offset)
     solution = solve_grip(build_grip_allocation(task, config))
@@ -108,8 +113,7 @@ def test_symmetric_pinch_textbook_formula() -> None:
 def test_force_grows_with_mass_slipperiness_and_acceleration(
     mass: float, mu: float, accel: float, factor: float
 ) -> None:
-    """Heavier, more slippery (lower μ) or faster (larger upward acceleration) → strictly larger
-    squeeze force."""
+    """Heavier, more slippery (lower μ) or faster (upward) transport → larger squeeze."""
     config = GripConfig(gripper_force_max=1e4)
     qp = GripQp()
 
@@ -124,8 +128,10 @@ def test_force_grows_with_mass_slipperiness_and_acceleration(
 
 
 def test_too_fragile_raises_with_the_numbers() -> None:
-    """A glass cup whose required squeeze exceeds its crush limit raises too_fragile, and the
-    message states the required force, mass, μ, margin, acceleration and the limit."""
+    """A glass cup needing more than its crush limit raises too_fragile with the numbers.
+
+    The message states the required force, mass, μ, margin, acceleration and the limit.
+    """
     glass = load_catalog().material("glass")
     task = GripTask.from_material(glass, 1.0, acceleration=[0.0, 0.0, 2.0], name="glass_cup")
     required = 1.5 * 1.0 * (2.0 + G) / (2 * glass.friction)  # 29.5 N
@@ -159,8 +165,10 @@ def test_gripper_limit_raises_with_the_numbers() -> None:
 
 
 def test_off_axis_centre_of_mass_needs_soft_fingers() -> None:
-    """Point contacts cannot balance the moment of a CoM 1 cm off the contact line
-    (unbalanced_moment); soft fingers with a 1 cm patch can, within the torsion bound."""
+    """A CoM 1 cm off the contact line needs soft fingers.
+
+    Point contacts raise unbalanced_moment; a 1 cm patch balances it within the torsion bound.
+    """
     task = GripTask(mass=0.4, friction=0.5, crush_force=200.0, com_offset=[0.01, 0.0, 0.0])
     with pytest.raises(GripInfeasible, match=r"cannot balance a 0\.0589 N m moment") as info:
         solve_grip(build_grip_allocation(task))

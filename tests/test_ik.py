@@ -45,8 +45,11 @@ def _weighted_error(problem: IkProblem, config: IkConfig) -> float:
 
 
 def test_reaches_random_reachable_poses(solver: IkSolver) -> None:
-    """Every one of 60 seeded poses (FK of random in-limit configurations) is reached to ≤ 1 mm
-    and ≤ 0.5° from the default seeds, and the result's own FK confirms it."""
+    """All 60 seeded reachable poses are reached to ≤ 1 mm and ≤ 0.5°.
+
+    The poses are FK of random configurations 0.3 rad inside the limits; the solve starts from
+    the default seeds, and the result's own FK confirms the error.
+    """
     rng = np.random.default_rng(12345)
     for _ in range(N_POSES):
         T_target = solver.tcp_pose(_random_q(rng))
@@ -62,8 +65,10 @@ def test_reaches_random_reachable_poses(solver: IkSolver) -> None:
 @settings(max_examples=25, deadline=None, derandomize=True)
 @given(seed=seeds)
 def test_every_iterate_respects_joint_limits(solver: IkSolver, seed: int) -> None:
-    """Iterating steps toward a random target keeps every iterate inside the joint range with
-    the configured margin (to proxsuite's tolerance), from starts anywhere inside the range."""
+    """Every iterate stays inside the joint range with the configured margin.
+
+    Steps toward a random target from random starts; the margin holds to proxsuite's tolerance.
+    """
     rng = np.random.default_rng(seed)
     margin = solver.config.limit_margin
     T_target = solver.tcp_pose(_random_q(rng, margin=0.0))
@@ -98,8 +103,10 @@ def test_hessian_is_symmetric_positive_definite(solver: IkSolver, seed: int) -> 
 @settings(max_examples=25, deadline=None, derandomize=True)
 @given(seed=seeds)
 def test_single_step_decreases_task_error(solver: IkSolver, seed: int) -> None:
-    """From a configuration 0.2 rad (per joint, at most) away from one that reaches the target,
-    one step strictly decreases the weighted pose error eᵀWe."""
+    """One step strictly decreases the weighted pose error eᵀWe.
+
+    Starts at most 0.2 rad per joint away from a configuration that reaches the target.
+    """
     rng = np.random.default_rng(seed)
     q_goal = _random_q(rng)
     T_target = solver.tcp_pose(q_goal)
@@ -127,8 +134,10 @@ def test_error_jacobian_matches_finite_differences(solver: IkSolver, seed: int) 
 
 
 def test_limit_rows_agree_with_bounds(solver: IkSolver) -> None:
-    """G Δq ≤ h holds exactly on the box lower ≤ Δq ≤ upper (its corners included) and fails
-    just outside it: the two descriptions of the limits are the same set."""
+    """G Δq ≤ h and lower ≤ Δq ≤ upper describe the same set.
+
+    G Δq ≤ h holds on the box's corners and fails just outside it.
+    """
     rng = np.random.default_rng(3)
     q = LIM.q_max - 0.05  # close to the upper limits: the position rows bind there
     problem = solver.build(q, solver.tcp_pose(Q_READY))
@@ -141,8 +150,10 @@ def test_limit_rows_agree_with_bounds(solver: IkSolver) -> None:
 
 
 def test_unreachable_pose_raises_with_residual(solver: IkSolver) -> None:
-    """A pose 1.5 m from the base raises NoSolutionFound whose message and problem carry the
-    residual (more than 0.5 m: the arm reaches about 0.85 m)."""
+    """A pose 1.5 m from the base raises NoSolutionFound carrying the residual.
+
+    The message and the problem give it (more than 0.5 m: the arm reaches about 0.85 m).
+    """
     T_far = pin.SE3(np.eye(3), np.array([1.5, 0.0, 0.3]))
     with pytest.raises(NoSolutionFound, match=r"pose unreachable: residual \d\.\d+ m, ") as info:
         solver.solve(T_far)

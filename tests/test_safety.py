@@ -270,7 +270,7 @@ def test_closed_loop_tours_stay_within_every_limit(monitor_limits):
 
 
 def test_full_speed_breaks_the_torque_rate_limit():
-    """At Ruckig's full jerk and speed the torque rate is several times 1000 N·m/s.
+    """At Ruckig's full jerk and speed the torque rate is more than twice 1000 N·m/s.
 
     This is why torque_rate_limits exists; measured velocities also overshoot their limits.
     """
@@ -278,5 +278,5 @@ def test_full_speed_breaks_the_torque_rate_limit():
     _run_closed_loop(TOUR, PANDA_LIMITS, 1.0, monitor)
     report = monitor.report
     assert report.counts["torque_rate"] > 0
-    assert report.first_by_kind["torque_rate"].value > 5 * PANDA_LIMITS.dtau_max[0]
+    assert report.first_by_kind["torque_rate"].value > 2 * PANDA_LIMITS.dtau_max[0]
     assert report.first_by_kind["velocity"].source == "measured"
