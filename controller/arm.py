@@ -90,6 +90,8 @@ class ArmController:
         self._step = 0
         self._path: JointPath | None = None
         self._path_t0 = 0.0
+        #: The joint reference (q, q̇, q̈) of the last step: what the drives were asked to do.
+        self.reference: tuple[FloatArray, FloatArray, FloatArray] | None = None
 
     def reset(self, t: float, q: npt.ArrayLike, v: npt.ArrayLike | None = None) -> None:
         """Start at time ``t`` [s] from the measured state; no target: hold ``q``."""
@@ -165,6 +167,7 @@ class ArmController:
             if plan is None:
                 raise ConfigError("call reset() before step()", field="plan")
             q_ref, v_ref, a_ref = plan.sample(t)
+        self.reference = (q_ref, v_ref, a_ref)
         tau = self.inner.torque(q, v, q_ref, v_ref, a_ref, width)
         if self._tau_prev is not None:
             step = self.limits.dtau_max * self.physics_dt

@@ -145,6 +145,8 @@ def plan_top_grasp(
     *,
     lying: bool = False,
     hand_yaw: float = 0.0,
+    option: int = 0,
+    closing_yaw: float | None = None,
     config: GraspConfig | None = None,
     limits: PandaLimits = PANDA_LIMITS,
     name: str = "object",
@@ -158,12 +160,16 @@ def plan_top_grasp(
         yaw: The object's yaw [rad] (a lying cylinder's axis direction).
         lying: A cylinder lies on its side.
         hand_yaw: Current yaw of the hand's closing axis [rad] (the nearest grasp is chosen).
+        option: Which pinch to use among those that fit, narrowest first (a box has two).
+        closing_yaw: For a sphere or an upright cylinder, the closing axis's yaw [rad]
+            (default: ``hand_yaw``).
         config: Margins.
         limits: The gripper's opening limit comes from here.
         name: Object name, for messages.
 
     Raises:
         InfeasibleTask: ``too_wide`` when no side fits between the open fingers.
+        ConfigError: If ``option`` names a pinch that does not fit.
     """
     cfg = config or GraspConfig()
     p = np.asarray(position, dtype=np.float64)
@@ -178,13 +184,19 @@ def plan_top_grasp(
             f"{cfg.opening_margin * 1e3:.0f} mm clearance on each side "
             f"(at most {max_width * 1e3:.0f} mm)",
         )
-    width, offset = options[0]
+    if not 0 <= option < len(options):
+        raise ConfigError(
+            f"{name} has {len(options)} pinch(es) that fit", field="option", value=option,
+            allowed=f"0…{len(options) - 1}",
+        )
+    width, offset = options[option]
     symmetric = shape != Shape.BOX and not (shape == Shape.CYLINDER and lying)
     # A symmetric shape takes any closing axis; a parallel-jaw pinch of the others is the same
     # grasp after a half turn.
-    closing = (
-        _wrap(hand_yaw) if symmetric else _nearest_equivalent(yaw + offset, hand_yaw, math.pi)
-    )
+    if symmetric:
+        closing = _wrap(hand_yaw if closing_yaw is None else closing_yaw)
+    else:
+        closing = _nearest_equivalent(yaw + offset, hand_yaw, math.pi)
     height = object_height(shape, size, lying)
     bottom = p[2] - 0.5 * height
     top = p[2] + 0.5 * height
@@ -210,3 +222,49 @@ def plan_top_grasp(
         opening=opening,
         closing_axis=R[:, 1].copy(),
     )
+
+
+@dataclass(frozen=True)
+class Neighbour:
+    """Another object near a grasp, as a vertical cylinder around its footprint.
+
+    Attributes:
+        position: Centre (3) [m].
+        radius: Radius of its footprint's bounding circle [m].
+        top: Height of its top above the table [m].
+    """
+
+    position: FloatArray
+    radius: float
+    top: float
+
+
+#: Finger geometry (URDF "rubber tip" box) in the TCP frame: half extents along x and z, its
+#: thickness along the closing axis.
+_PAD_HALF_X = 0.00875  # [m]
+_PAD_THICKNESS = 0.0152  # [m]
+
+
+def finger_clearance(grasp: Grasp, neighbours: list[Neighbour], margin: float = 0.005) -> float:
+    """Smallest horizontal gap [m] between the open fingers at the grasp and any neighbour.
+
+    The fingers are the two pads at ± (opening / 2) along the closing axis, over the height they
+    reach down to; a neighbour counts only if its top is above the pads' lowest point.
+    Negative means the fingers would hit it (``margin`` included).
+    """
+    T = grasp.T_grasp
+    x_axis, y_axis = T[:2, 0], T[:2, 1]
+    bottom = T[2, 3] - PAD_HALF_HEIGHT
+    gap = math.inf
+    for side in (-1.0, 1.0):
+        centre = T[:2, 3] + side * (0.5 * grasp.opening + 0.5 * _PAD_THICKNESS) * y_axis
+        for n in neighbours:
+            if n.top < bottom:
+                continue
+            d = np.asarray(n.position[:2]) - centre
+            # distance from the neighbour's centre to the pad's rectangle (in its own axes)
+            local = np.array([d @ x_axis, d @ y_axis])
+            half = np.array([_PAD_HALF_X, 0.5 * _PAD_THICKNESS])
+            outside = np.maximum(np.abs(local) - half, 0.0)
+            gap = min(gap, float(np.linalg.norm(outside)) - n.radius - margin)
+    return gap

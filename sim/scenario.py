@@ -76,6 +76,18 @@ ROBOT_BASE_HEIGHT = 0.33  # [m] height of that keep-out (link0 and link1 up to t
 RANDOMIZE_TRIES = 50  # draws per object before :meth:`Scenario.randomized` keeps the nominal pose
 MAX_OBJECT_SIZE = 0.5  # [m] largest size component of an object
 MAX_SPEED = 0.5  # [m/s] largest planar velocity component of an object
+#: Infeasibility codes a scenario may expect (grading annotations).
+EXPECTED_CODES = (
+    "out_of_reach",
+    "too_wide",
+    "too_heavy",
+    "too_fragile",
+    "grip_force_limit",
+    "not_perceivable",
+    "no_collision_free_path",
+    "placement_blocked",
+    "no_bin",
+)
 MAX_MASS = 100.0  # [kg] largest mass override
 MAX_LIGHTS = 8  # MuJoCo renders at most 8 lights at once
 _WORLD_LIMIT = 10.0  # [m] every coordinate lies within ±this (catches unit mistakes: mm for m)
@@ -402,6 +414,9 @@ class ObjectSpec:
             ``velocity_duration`` seconds: shorthand for a push at t = 0.
         velocity_duration: How long the initial ``velocity`` is held [s].
         pushes: Pushes during the episode, in increasing time, not overlapping.
+        expected: For grading only: the infeasibility code a correct robot reports for this
+            object (one of ``EXPECTED_CODES``), or ``None`` if it should be sorted. The robot
+            never reads it.
     """
 
     name: str
@@ -416,9 +431,16 @@ class ObjectSpec:
     velocity: tuple[float, float] = (0.0, 0.0)  # [m/s] driven from t = 0
     velocity_duration: float = 1.0  # [s]
     pushes: tuple[Push, ...] = ()
+    expected: str | None = None
 
     def __post_init__(self) -> None:
         set_field(self, "name", _name(self.name))
+        if self.expected is not None:
+            set_field(
+                self,
+                "expected",
+                as_str(self.expected, field="expected", choices=list(EXPECTED_CODES)),
+            )
         shape = Shape(as_str(self.shape, field="shape", choices=[s.value for s in Shape]))
         set_field(self, "shape", shape)
         set_field(self, "material", as_str(self.material, field="material", pattern=NAME_PATTERN))
@@ -561,6 +583,8 @@ class ObjectSpec:
             data["mass"] = self.mass
         if self.crush_force is not None:
             data["crush_force"] = self.crush_force
+        if self.expected is not None:
+            data["expected"] = self.expected
         data["velocity"] = list(self.velocity)
         data["velocity_duration"] = self.velocity_duration
         data["pushes"] = [p.to_dict() for p in self.pushes]

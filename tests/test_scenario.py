@@ -44,7 +44,7 @@ REACH = 0.8  # [m] from the shoulder
 GRIPPER_OPENING = 0.08  # [m]
 PAYLOAD = 3.0  # [kg]
 G = 9.81  # [m/s^2]
-INFEASIBLE = {"far_block", "heavy_cylinder", "wide_box", "fragile_glass"}
+INFEASIBLE = {"far_block", "heavy_block", "wide_box", "fragile_glass"}
 
 
 @pytest.fixture(scope="module")
@@ -218,13 +218,24 @@ def test_infeasible_contents(catalog: Catalog) -> None:
     assert names >= INFEASIBLE and len(names - INFEASIBLE) >= 1
     far = s.object("far_block")
     assert _max_horizontal_distance_from_shoulder(far) > REACH + 0.1
-    assert s.object("heavy_cylinder").mass_kg(catalog) > PAYLOAD
+    heavy = s.object("heavy_block")
+    assert heavy.mass is None and heavy.mass_kg(catalog) > PAYLOAD  # visible: density × volume
     wide = s.object("wide_box")
     assert wide.shape is Shape.BOX and min(wide.size[:2]) >= 0.10 > GRIPPER_OPENING
     fragile = s.object("fragile_glass")
     mu = catalog.material(fragile.material).friction
-    assert fragile.material in ("glass", "foam")
-    assert fragile.mass_kg(catalog) * G / (2.0 * mu) > fragile.crush_limit(catalog)
+    assert fragile.material in ("glass", "foam") and fragile.crush_force is None
+    # margin 1.5 and 2 m/s² of transport acceleration, as the supervisor plans it
+    load = fragile.mass_kg(catalog) * (G**2 + 2.0**2) ** 0.5
+    assert 1.5 * load / (2.0 * mu) > fragile.crush_limit(catalog)
+    expected = {o.name: o.expected for o in s.objects}
+    assert expected == {
+        "far_block": "out_of_reach",
+        "heavy_block": "too_heavy",
+        "wide_box": "too_wide",
+        "fragile_glass": "too_fragile",
+        **{n: None for n in names - INFEASIBLE},
+    }
 
 
 # --- round trips -------------------------------------------------------------------------------
@@ -531,6 +542,8 @@ BAD = [
     ("push off table",
      _set("objects.0.pushes", [{"time": 1.0, "velocity": [0.5, 0], "duration": 5}]),
      r"objects\[0\]\.pushes: object 'wood_block': its pushes carry it off the table"),
+    ("bad expected code", _set("objects.0.expected", "too_shiny"),
+     r"objects\[0\]\.expected"),
     ("push duration", _set("objects.0.pushes", [{"time": 1.0, "velocity": [0, 0], "duration": 0}]),
      r"pushes\[0\]\.duration"),
     ("push late", _set("objects.0.pushes", [{"time": 100.0, "velocity": [0, 0]}]),

@@ -1,0 +1,1080 @@
+"""The task supervisor: the seed's four phases with their feedback loops, one object at a time.
+
+1. **Recognise** — fold the arm out of the overhead camera's view, take an RGB-D frame, perceive
+   the objects (class, pose, size), check every new object for feasibility (reach, width, weight,
+   fragility, a bin that takes it) and report the ones that cannot be done, then choose the next
+   object (the nearest feasible one) and its bin.
+2. **Grasp** — plan a top grasp from the object's geometry, check the pre-grasp and grasp poses
+   with IK, move to the pre-grasp with the MPC while perception keeps tracking the object (the
+   target moves with it), refine the estimate with the wrist camera, descend slowly along a
+   straight line, close with the force of the grip-force QP and confirm the grasp with the finger
+   sensors ("closed but nothing between the fingers" is a failed grasp), lift, and weigh the
+   payload with the wrist F/T sensor.
+3. **Transport** — plan a collision-free joint path to above the object's bin with the object
+   attached to the hand, follow it, and watch grip force and slip: on slip raise the force
+   (within the crush and gripper limits); a lost object is a failed transport.
+4. **Release and verify** — lower into the bin, open, retreat, look with the overhead camera and
+   verify that the object lies in the right bin, at rest and undamaged.
+
+Feedback loops: the approach target follows the tracked object (vision-based re-estimation and
+trajectory correction); failed grasps are retried after re-perception with the alternative
+grasp; and the seed's threshold rule — per-phase success rates over a rolling window; at or below
+50 % the phase runs in *re-analysis* mode: it re-perceives with the wrist camera before acting,
+tries the alternative grasp first and moves at half speed — is kept across episodes and logged.
+
+The supervisor decides from sensors, camera frames and perception only. The episode is a
+generator that yields at every decision tick (``decision_period``), so that a learned residual
+(:mod:`adaptarm.policies`) can adjust the references from outside; a plain run sends ``None``.
+"""
+
+from __future__ import annotations
+
+import enum
+import math
+from collections import deque
+from collections.abc import Callable, Generator, Iterator
+from dataclasses import dataclass, field
+from typing import Any, Protocol
+
+import numpy as np
+import numpy.typing as npt
+import pinocchio as pin
+
+from adaptarm.controller.arm import ArmController
+from adaptarm.controller.cartesian import LinearMove
+from adaptarm.controller.collision import CollisionChecker, CollisionConfig
+from adaptarm.controller.grasp import (
+    Grasp,
+    GraspConfig,
+    Neighbour,
+    closing_yaw_of,
+    finger_clearance,
+    object_height,
+    plan_top_grasp,
+)
+from adaptarm.controller.grip import GripConfig, GripInfeasible, GripTask, build_grip_allocation, solve_grip
+from adaptarm.controller.ik import IkSolver
+from adaptarm.controller.mpc import PoseTarget
+from adaptarm.controller.planner import JointPlanner, PlannerConfig
+from adaptarm.controller.safety import SafetyConfig, SafetyMonitor
+from adaptarm.controller.trajectory import JointPath
+from adaptarm.errors import AdaptarmError, ConfigError, InfeasibleTask, NoSolutionFound
+from adaptarm.models import constants as C
+from adaptarm.models.catalog import Catalog, Shape, load_catalog, shape_volume
+from adaptarm.models.robot import Q_VIEW, RobotConfig
+from adaptarm.sim.gripper import GripperCommand
+from adaptarm.sim.render import Frame
+from adaptarm.sim.scenario import BinSpec, Scenario
+from adaptarm.sim.world import SensorReadings
+
+FloatArray = npt.NDArray[np.float64]
+
+
+class Phase(enum.StrEnum):
+    """The seed's four phases."""
+
+    RECOGNISE = "recognise"
+    GRASP = "grasp"
+    TRANSPORT = "transport"
+    DELIVERY = "delivery"
+
+
+#: Machine-readable reasons a task cannot be done.
+INFEASIBLE_CODES = (
+    "out_of_reach",
+    "too_wide",
+    "too_heavy",
+    "too_fragile",
+    "grip_force_limit",
+    "not_perceivable",
+    "no_collision_free_path",
+    "placement_blocked",
+    "no_bin",
+)
+
+
+# --------------------------------------------------------------------------------------- inputs
+class ObjectEstimate(Protocol):
+    """What perception tells the supervisor about one object (its fields are read-only)."""
+
+    @property
+    def track_id(self) -> int:
+        """Identity kept across frames."""
+        ...
+
+    @property
+    def shape(self) -> Shape:
+        """Box, cylinder or sphere."""
+        ...
+
+    @property
+    def material(self) -> str:
+        """Material name from the catalog."""
+        ...
+
+    @property
+    def lying(self) -> bool:
+        """A cylinder on its side."""
+        ...
+
+    @property
+    def position(self) -> FloatArray:
+        """Centre of the object in the world (3) [m]."""
+        ...
+
+    @property
+    def yaw(self) -> float:
+        """Yaw [rad] (a box's x axis, a lying cylinder's axis)."""
+        ...
+
+    @property
+    def size(self) -> tuple[float, ...]:
+        """Box (x, y, z), cylinder (radius, height), sphere (radius,) [m]."""
+        ...
+
+    @property
+    def confidence(self) -> float:
+        """Confidence in [0, 1]."""
+        ...
+
+
+class SceneEstimate(Protocol):
+    """One perception result."""
+
+    @property
+    def ok(self) -> bool:
+        """False when perception cannot perceive (then ``reason`` says why)."""
+        ...
+
+    @property
+    def reason(self) -> str:
+        """Why perception failed, or ""."""
+        ...
+
+    @property
+    def objects(self) -> list[Any]:
+        """The perceived objects (:class:`ObjectEstimate`)."""
+        ...
+
+
+class Perceiver(Protocol):
+    """The perception facade the supervisor uses (:class:`adaptarm.perception.Perception`)."""
+
+    def perceive(self, frame: Frame, q: FloatArray) -> SceneEstimate:
+        """Detect, classify, locate and track the objects in one frame."""
+        ...
+
+    def verify(self, frame: Frame, estimate: Any, bin_spec: BinSpec, q: FloatArray) -> Any:
+        """Whether the released object lies in ``bin_spec``, at rest and undamaged."""
+        ...
+
+    def reset(self) -> None:
+        """Forget tracks (a new episode)."""
+        ...
+
+
+class RobotIO(Protocol):
+    """What the supervisor can do with the robot: its sensors, cameras and actuators."""
+
+    @property
+    def time(self) -> float:
+        """Simulation time [s]."""
+        ...
+
+    @property
+    def timestep(self) -> float:
+        """Physics timestep [s]."""
+        ...
+
+    def sensors(self) -> SensorReadings:
+        """Current sensor readings."""
+        ...
+
+    def render(self, camera: str, width: int, height: int) -> Frame:
+        """An RGB-D frame."""
+        ...
+
+    def step(self, tau: npt.ArrayLike, gripper: GripperCommand | None = None, n: int = 1) -> None:
+        """Apply commands for ``n`` physics steps."""
+        ...
+
+
+# --------------------------------------------------------------------------------------- config
+@dataclass(frozen=True, kw_only=True)
+class SupervisorConfig:
+    """How the supervisor runs the four phases.
+
+    Attributes:
+        decision_period: Period of decision ticks (where a residual policy may act) [s].
+        perception_period: Re-perception period while approaching an object [s].
+        perception_delay: Processing latency of perception, spent in simulated time [s].
+        camera_width: Camera image width [px].
+        camera_height: Camera image height [px].
+        min_confidence: Estimates below this are not acted on (not perceivable).
+        moved_threshold: Displacement of the target that triggers a corrected command [m].
+        descent_speed: Path speed of the final descent and of lowering into a bin [m/s].
+        lift_speed: Path speed of lifting and retreating [m/s].
+        transport_speed: Fraction of the (torque-rate-safe) joint limits for transport paths.
+        grip_margin: Safety factor of the grip-force QP.
+        transport_accel: Largest TCP acceleration planned during transport [m/s²].
+        grasp_force_floor: Smallest squeeze force commanded [N].
+        slip_ratio: Finger force below this fraction of the command means slip.
+        max_attempts: Grasp attempts per object and episode.
+        success_window: Attempts per phase in the rolling success rate.
+        reanalysis_threshold: Rolling success rate at or below which a phase re-analyses.
+        place_clearance: Height of the object's bottom above the bin floor at release [m].
+        above_bin: Height of the TCP above the bin's rim before lowering [m].
+        view_settle: Time to let objects settle before a verification image [s].
+        tcp_speed_max: Largest TCP speed of joint moves [m/s] (libfranka's is 1.7 m/s; a held
+            object swings less at lower speed).
+        episode_time: Time limit of one episode [s] (None: the scenario's).
+    """
+
+    decision_period: float = 0.04  # [s]
+    perception_period: float = 0.1  # [s]
+    perception_delay: float = 0.03  # [s]
+    camera_width: int = 640
+    camera_height: int = 480
+    min_confidence: float = 0.5
+    moved_threshold: float = 0.01  # [m]
+    descent_speed: float = 0.1  # [m/s]
+    lift_speed: float = 0.2  # [m/s]
+    transport_speed: float = 0.9
+    grip_margin: float = 1.5
+    transport_accel: float = 2.0  # [m/s²]
+    grasp_force_floor: float = 2.0  # [N]
+    slip_ratio: float = 0.5
+    max_attempts: int = 2
+    success_window: int = 10
+    reanalysis_threshold: float = 0.5
+    place_clearance: float = 0.01  # [m]
+    above_bin: float = 0.12  # [m]
+    view_settle: float = 0.3  # [s]
+    tcp_speed_max: float = 0.8  # [m/s]
+    episode_time: float | None = None  # [s]
+
+    def __post_init__(self) -> None:
+        positive = (
+            "decision_period",
+            "perception_period",
+            "descent_speed",
+            "lift_speed",
+            "transport_speed",
+            "grip_margin",
+            "transport_accel",
+        )
+        for name in positive:
+            value = getattr(self, name)
+            if not (math.isfinite(value) and value > 0):
+                raise ConfigError("must be finite and > 0", field=name, value=value, allowed="> 0")
+        if self.transport_speed > 1:
+            raise ConfigError(
+                "fraction of the limits",
+                field="transport_speed",
+                value=self.transport_speed,
+                allowed="(0, 1]",
+            )
+        for name in ("min_confidence", "reanalysis_threshold", "slip_ratio"):
+            value = getattr(self, name)
+            if not (0 <= value <= 1):
+                raise ConfigError("a fraction", field=name, value=value, allowed="[0, 1]")
+        for name in ("max_attempts", "success_window", "camera_width", "camera_height"):
+            value = getattr(self, name)
+            if not (isinstance(value, int) and value >= 1):
+                raise ConfigError("an integer ≥ 1", field=name, value=value, allowed="≥ 1")
+
+
+# --------------------------------------------------------------------------------------- records
+@dataclass
+class PhaseStats:
+    """Attempts and successes of one phase, and the rolling window of the seed's rule."""
+
+    attempts: int = 0
+    successes: int = 0
+    window: deque[bool] = field(default_factory=deque)
+
+    def record(self, success: bool, size: int) -> None:
+        """Count one attempt."""
+        self.attempts += 1
+        self.successes += int(success)
+        self.window.append(success)
+        while len(self.window) > size:
+            self.window.popleft()
+
+    @property
+    def rolling_rate(self) -> float:
+        """Success rate over the window (1.0 while empty)."""
+        return sum(self.window) / len(self.window) if self.window else 1.0
+
+
+@dataclass(frozen=True)
+class InfeasibleReport:
+    """A task the robot will not attempt, with a machine-readable code and the numbers.
+
+    Attributes:
+        episode: Episode index.
+        label: The robot's name for the object (class and perceived position).
+        position: Perceived position (3) [m].
+        code: One of :data:`INFEASIBLE_CODES`.
+        message: A sentence with the numbers.
+        time: Simulation time of the report [s].
+    """
+
+    episode: int
+    label: str
+    position: tuple[float, float, float]
+    code: str
+    message: str
+    time: float
+
+
+@dataclass
+class EpisodeOutcome:
+    """What one episode did, as the supervisor saw it.
+
+    Attributes:
+        episode: Episode index.
+        delivered: Labels of objects verified in their bin.
+        failed: Labels of objects whose attempt failed.
+        reports: Infeasibility reports.
+        reaction_latencies: Time from a detected change of the target to the first corrected
+            command [s], per correction.
+        grip_forces: (commanded squeeze force [N], crush limit [N]) per grasp.
+        time: Simulated duration [s].
+        timed_out: The episode hit its time limit.
+        error: The exception that ended the episode early, if any (as text).
+    """
+
+    episode: int
+    delivered: list[str] = field(default_factory=list)
+    failed: list[str] = field(default_factory=list)
+    reports: list[InfeasibleReport] = field(default_factory=list)
+    reaction_latencies: list[float] = field(default_factory=list)
+    grip_forces: list[tuple[float, float]] = field(default_factory=list)
+    time: float = 0.0
+    timed_out: bool = False
+    error: str | None = None
+
+
+@dataclass(frozen=True)
+class DecisionPoint:
+    """Where the episode pauses for a residual policy.
+
+    Attributes:
+        time: Simulation time [s].
+        phase: The current phase.
+        sensors: The sensor readings now.
+        target: The estimate of the object being handled, if any.
+    """
+
+    time: float
+    phase: Phase
+    sensors: SensorReadings
+    target: Any
+
+
+@dataclass(frozen=True)
+class Residual:
+    """Corrections a learned policy may add to the supervisor's references (all bounded).
+
+    Attributes:
+        tcp_offset: Offset of the grasp/place TCP position (3) [m].
+        yaw: Offset of the grasp yaw [rad].
+        grip_force: Offset of the squeeze force [N] (the crush limit still caps it).
+        speed_scale: Multiplier of the approach and transport speeds, in [0.5, 1.5].
+    """
+
+    tcp_offset: tuple[float, float, float] = (0.0, 0.0, 0.0)
+    yaw: float = 0.0
+    grip_force: float = 0.0
+    speed_scale: float = 1.0
+
+
+EpisodeGenerator = Generator[DecisionPoint, Residual | None, EpisodeOutcome]
+
+
+class _Stop(Exception):  # noqa: N818 (control flow inside an episode, never escapes it)
+    """The episode's time is up."""
+
+
+def neighbours_of(objects: list[Any], target: Any) -> list[Neighbour]:
+    """The perceived objects other than ``target`` as cylinders around their footprints."""
+    out = []
+    for other in objects:
+        if other is target or other.track_id == target.track_id:
+            continue
+        height = object_height(other.shape, other.size, other.lying)
+        if other.shape == Shape.BOX:
+            radius = 0.5 * math.hypot(other.size[0], other.size[1])
+        elif other.shape == Shape.CYLINDER and other.lying:
+            radius = 0.5 * math.hypot(other.size[1], 2 * other.size[0])
+        else:
+            radius = other.size[0]
+        p = np.asarray(other.position, dtype=np.float64)
+        out.append(Neighbour(position=p, radius=float(radius), top=float(p[2] + 0.5 * height)))
+    return out
+
+
+def _label(est: Any) -> str:
+    p = est.position
+    shape = f"lying {est.shape.value}" if est.lying else est.shape.value
+    return f"{est.material} {shape} at ({p[0]:.2f}, {p[1]:.2f}) m"
+
+
+# --------------------------------------------------------------------------------------- the supervisor
+class Supervisor:
+    """Runs episodes of the sorting task on a robot.
+
+    Args:
+        scenario: The task: which bins take which materials, the cell's fixed layout, time limit.
+            Object poses and classes are *not* read from it: they come from perception.
+        perception: The perception facade.
+        config: Supervisor settings.
+        robot: The controller's nominal robot model.
+        catalog: Materials (density, friction, crush limits).
+        on_event: Called with every event dict (phase transitions, reports, corrections).
+    """
+
+    def __init__(
+        self,
+        scenario: Scenario,
+        perception: Perceiver,
+        *,
+        config: SupervisorConfig | None = None,
+        robot: RobotConfig | None = None,
+        catalog: Catalog | None = None,
+        physics_dt: float | None = None,
+        on_event: Callable[[dict[str, Any]], None] | None = None,
+    ) -> None:
+        self.scenario = scenario
+        self.perception = perception
+        self.config = config or SupervisorConfig()
+        self.robot = robot or RobotConfig()
+        self.catalog = catalog or load_catalog()
+        self.limits = self.robot.limits
+        dt = physics_dt if physics_dt is not None else scenario.sim.timestep
+        self.arm = ArmController(dt, robot=self.robot)
+        self.ik = IkSolver()
+        self.checker = CollisionChecker(
+            scenario, CollisionConfig(include_objects=False), catalog=self.catalog
+        )
+        self.planner = JointPlanner(self.checker, PlannerConfig())
+        self.grasp_config = GraspConfig()
+        self.grip_config = GripConfig(safety_margin=self.config.grip_margin)
+        # Commands are checked with their reference derivatives; measured accelerations would be
+        # finite differences of encoder velocities, dominated by contact impacts at 1 kHz.
+        self.safety = SafetyMonitor(
+            limits=self.limits, config=SafetyConfig(measured_derivatives=False)
+        )
+        self.stats = {phase: PhaseStats() for phase in Phase}
+        self._on_event = on_event
+        self._io: RobotIO | None = None
+        self._grip = GripperCommand.open()
+        self._episode = 0
+        self._deadline = math.inf
+        self._residual = Residual()
+        self._phase = Phase.RECOGNISE
+        self._target: Any = None
+        self._outcome = EpisodeOutcome(episode=0)
+        self._next_decision = 0.0
+        self._held_crush = math.inf
+        self._slot = {b.name: 0 for b in scenario.bins}
+        self._last_place = np.eye(4)
+        self._neighbours: list[Neighbour] = []
+
+    # ------------------------------------------------------------------ events
+    def _event(self, kind: str, **fields: Any) -> None:
+        event = {"t": round(self._io.time, 4) if self._io else 0.0, "episode": self._episode}
+        event.update(event=kind, **fields)
+        if self._on_event is not None:
+            self._on_event(event)
+
+    def _enter(self, phase: Phase, **fields: Any) -> None:
+        self._phase = phase
+        self._event("phase", phase=phase.value, **fields)
+
+    def _record(self, phase: Phase, success: bool) -> None:
+        stats = self.stats[phase]
+        before = stats.rolling_rate
+        stats.record(success, self.config.success_window)
+        if self.reanalysing(phase) and before > self.config.reanalysis_threshold:
+            self._event(
+                "reanalysis",
+                phase=phase.value,
+                rolling_rate=stats.rolling_rate,
+                window=len(stats.window),
+                action="re-perceive with the wrist camera, alternative grasp first, half speed",
+            )
+
+    def reanalysing(self, phase: Phase) -> bool:
+        """Whether the seed's rule puts ``phase`` into re-analysis mode now.
+
+        The rule applies once the window holds at least 4 attempts.
+        """
+        stats = self.stats[phase]
+        return len(stats.window) >= 4 and stats.rolling_rate <= self.config.reanalysis_threshold
+
+    def _speed(self) -> float:
+        slow = 0.5 if any(self.reanalysing(p) for p in (Phase.GRASP, Phase.TRANSPORT)) else 1.0
+        return float(np.clip(slow * self._residual.speed_scale, 0.05, 1.0))
+
+    # ------------------------------------------------------------------ the low-level loop
+    def _advance(self, seconds: float, until: Callable[[], bool] | None = None) -> Iterator[DecisionPoint]:
+        """Run the physics and the arm controller for up to ``seconds`` (or until ``until()``).
+
+        Yields a :class:`DecisionPoint` at every decision tick.
+        """
+        io = self._io
+        assert io is not None  # set by episode()
+        end = io.time + seconds
+        dt = io.timestep
+        while io.time < end - 0.5 * dt:
+            if until is not None and until():
+                return
+            if io.time >= self._deadline:
+                raise _Stop
+            s = io.sensors()
+            tau = self.arm.step(io.time, s.q, s.v, s.gripper_width)
+            ref = self.arm.reference
+            if ref is not None:
+                self.safety.check_command(io.time, q=ref[0], v=ref[1], a=ref[2], tau=tau)
+            self.safety.check_state(io.time, s.q, s.v)
+            io.step(tau, self._grip)
+            if io.time >= self._next_decision:
+                self._next_decision = io.time + self.config.decision_period
+                residual = yield DecisionPoint(io.time, self._phase, s, self._target)
+                if residual is not None:
+                    self._residual = residual
+
+    def _set_grip(self, command: GripperCommand) -> None:
+        io = self._io
+        assert io is not None
+        self._grip = command
+        if command.width < io.sensors().gripper_width:  # a squeeze, not an opening
+            self.safety.check_grip(io.time, command.force, self._held_crush)
+
+    def _move_tcp(self, target: Any, timeout: float, speed: float = 1.0) -> Iterator[DecisionPoint]:
+        """Track a TCP reference with the MPC until it converges or ``timeout`` [s]."""
+        self.arm.set_target(target, min(speed * self._speed(), 1.0))
+        io = self._io
+        assert io is not None
+        final = PoseTarget(position=np.asarray(target.position), rotation=np.asarray(target.rotation))
+
+        def arrived() -> bool:
+            s = io.sensors()
+            if np.linalg.norm(s.v) > 0.05:
+                return False
+            if hasattr(target, "done") and not target.done(io.time):
+                return False
+            e = self.arm.mpc.pose_error(s.q, final, s.gripper_width)
+            return bool(np.linalg.norm(e[:3]) < 0.002 and np.linalg.norm(e[3:]) < 0.02)
+
+        yield from self._advance(timeout, arrived)
+
+    def _line(self, goal_T: FloatArray, speed: float, timeout: float | None = None) -> Iterator[DecisionPoint]:
+        """Move the TCP along a straight line to ``goal_T`` at path speed ``speed`` [m/s]."""
+        io = self._io
+        assert io is not None
+        s = io.sensors()
+        start = self.arm.mpc.tcp_pose(s.q, s.gripper_width).translation
+        line = LinearMove(start, goal_T[:3, 3], goal_T[:3, :3], io.time, v_max=speed * self._speed())
+        yield from self._move_tcp(line, timeout if timeout is not None else line.duration + 1.5)
+
+    def _joint_move(self, q_goal: FloatArray, *, attached: Any = None) -> Iterator[DecisionPoint]:
+        """A collision-free, jerk-limited joint move (the planner's path when needed)."""
+        io = self._io
+        assert io is not None
+        s = io.sensors()
+        self.checker.set_finger_width(min(max(s.gripper_width, 0.0), self.limits.gripper_width_max))
+        plan = self.planner.plan(s.q, q_goal)
+        speed = self.config.transport_speed * self._speed()
+        path = self.planner.time_plan(plan, speed=speed)
+        # Joint-space timing does not see the TCP: slow down until it stays under the cap.
+        for _ in range(4):
+            peak = self._peak_tcp_speed(path, s.gripper_width)
+            if peak <= self.config.tcp_speed_max:
+                break
+            speed *= 0.9 * self.config.tcp_speed_max / peak
+            path = self.planner.time_plan(plan, speed=speed)
+        self.arm.follow(path, io.time)
+        yield from self._advance(path.duration + 0.5, lambda: self.arm.mode != "path")
+
+    def _peak_tcp_speed(self, path: JointPath, width: float) -> float:
+        """Largest TCP speed [m/s] along a timed path, sampled every 20 ms."""
+        mpc = self.arm.mpc
+        peak = 0.0
+        for t in np.arange(0.0, path.duration, 0.02):
+            ref = path.sample(float(t))
+            q9 = mpc._set(ref.q, width)
+            J = pin.computeFrameJacobian(mpc.model, mpc.data, q9, mpc._frame, pin.LOCAL_WORLD_ALIGNED)
+            peak = max(peak, float(np.linalg.norm(J[:3, :7] @ ref.v)))
+        return peak
+
+    def _perceive(self, camera: str = C.OVERHEAD_CAMERA) -> Iterator[DecisionPoint]:
+        """Take a frame, spend the perception latency in simulated time, return the estimate."""
+        io = self._io
+        assert io is not None
+        frame = io.render(camera, self.config.camera_width, self.config.camera_height)
+        q = io.sensors().q
+        result = self.perception.perceive(frame, q)
+        yield from self._advance(self.config.perception_delay)
+        return frame, result
+
+    # ------------------------------------------------------------------ feasibility
+    def _mass(self, est: Any) -> float:
+        density = self.catalog.material(est.material).density
+        return float(density * shape_volume(est.shape, est.size))
+
+    def _bin_for(self, material: str) -> BinSpec | None:
+        for b in self.scenario.bins:
+            if material in b.accepts:
+                return b
+        return None
+
+    def _ik(self, T: FloatArray, q0: FloatArray) -> FloatArray:
+        return np.asarray(self.ik.solve(T, q0).q)
+
+    def _feasibility(self, est: Any, q_now: FloatArray) -> tuple[str, str] | None:
+        """(code, message) if the object cannot be sorted, else None."""
+        label = _label(est)
+        if est.confidence < self.config.min_confidence:
+            return "not_perceivable", (
+                f"{label}: perception confidence {est.confidence:.2f} is below "
+                f"{self.config.min_confidence:.2f}"
+            )
+        if self._bin_for(est.material) is None:
+            return "no_bin", f"{label}: no bin accepts {est.material}"
+        mass = self._mass(est)
+        if mass > self.limits.payload_max:
+            return "too_heavy", (
+                f"{label}: estimated {mass:.2f} kg ({est.material}, "
+                f"{shape_volume(est.shape, est.size) * 1e6:.0f} cm³) exceeds the "
+                f"{self.limits.payload_max:.1f} kg payload"
+            )
+        try:
+            grasp = self._plan_grasp(est, q_now)
+        except InfeasibleTask as err:
+            return err.code, f"{label}: {err}"
+        try:
+            self._grip_force(est, grasp)
+        except GripInfeasible as err:
+            return err.code, f"{label}: {err}"
+        try:
+            self._ik(grasp.T_pregrasp, q_now)
+            self._ik(grasp.T_grasp, q_now)
+        except NoSolutionFound as err:
+            dist = float(np.linalg.norm(grasp.T_grasp[:3, 3] - np.array([0.0, 0.0, 0.333])))
+            return "out_of_reach", (
+                f"{label}: the grasp pose {dist:.2f} m from the shoulder is not reachable ({err})"
+            )
+        return None
+
+    def _plan_grasp(self, est: Any, q_now: FloatArray, alternative: bool = False) -> Grasp:
+        """The grasp whose open fingers clear the other perceived objects best.
+
+        Candidates: for a box both pinch directions (the alternative first when asked), for
+        an upright cylinder or a sphere closing axes every 15°, for a lying cylinder the one
+        across its axis. Among those with the most clearance (all that clear 5 mm count as
+        equal), the first is taken.
+        """
+        T_now = self.arm.mpc.tcp_pose(q_now)
+        hand_yaw = closing_yaw_of(T_now.rotation)
+        centre = np.asarray(est.position) + np.asarray(self._residual.tcp_offset)
+        yaw = est.yaw + self._residual.yaw
+        symmetric = est.shape == Shape.SPHERE or (est.shape == Shape.CYLINDER and not est.lying)
+        # (option, closing yaw) candidates, in order of preference
+        candidates: list[tuple[int, float | None]]
+        if symmetric:
+            candidates = [(0, hand_yaw + math.radians(15 * k)) for k in range(12)]
+        elif est.shape == Shape.BOX:
+            candidates = [(1, None), (0, None)] if alternative else [(0, None), (1, None)]
+        else:
+            candidates = [(0, None)]
+        best: tuple[float, Grasp] | None = None
+        error: AdaptarmError | None = None
+        for option, closing in candidates:
+            try:
+                grasp = plan_top_grasp(
+                    est.shape,
+                    tuple(est.size),
+                    centre,
+                    yaw,
+                    lying=est.lying,
+                    hand_yaw=hand_yaw,
+                    option=option,
+                    closing_yaw=closing,
+                    config=self.grasp_config,
+                    limits=self.limits,
+                    name=_label(est),
+                )
+            except (InfeasibleTask, ConfigError) as err:
+                error = error or err
+                continue
+            clearance = min(finger_clearance(grasp, self._neighbours), 0.0)
+            if best is None or clearance > best[0] + 1e-9:
+                best = (clearance, grasp)
+        if best is None:
+            assert error is not None
+            raise error
+        return best[1]
+
+    def _grip_force(self, est: Any, grasp: Grasp) -> float:
+        material = self.catalog.material(est.material)
+        task = GripTask.from_material(
+            material,
+            self._mass(est),
+            width=grasp.width,
+            acceleration=(self.config.transport_accel, 0.0, 0.0),
+            grasp_axis=(0.0, 1.0, 0.0),
+            name=_label(est),
+        )
+        solution = solve_grip(build_grip_allocation(task, self.grip_config))
+        return float(max(solution.squeeze_force, self.config.grasp_force_floor))
+
+    def _report(self, est: Any, code: str, message: str) -> None:
+        io = self._io
+        assert io is not None
+        p = tuple(float(x) for x in est.position)
+        report = InfeasibleReport(
+            episode=self._episode,
+            label=_label(est),
+            position=(p[0], p[1], p[2]),
+            code=code,
+            message=message,
+            time=io.time,
+        )
+        self._outcome.reports.append(report)
+        self._event("infeasible", code=code, message=message, label=report.label, position=p)
+
+    # ------------------------------------------------------------------ the episode
+    def episode(self, io: RobotIO, episode: int = 0) -> EpisodeGenerator:
+        """Run one episode on ``io`` (already reset); a generator yielding decision points.
+
+        Returns (as the generator's value) the :class:`EpisodeOutcome`. The overhead frame of
+        each recognition also verifies the previous delivery (the arm is out of view then).
+        """
+        self._io = io
+        self._episode = episode
+        self._outcome = EpisodeOutcome(episode=episode)
+        self._residual = Residual()
+        self._grip = GripperCommand.open()
+        self._held_crush = math.inf
+        self._next_decision = io.time
+        self._slot = {b.name: 0 for b in self.scenario.bins}
+        limit = self.config.episode_time or self.scenario.sim.episode_time
+        self._deadline = io.time + limit
+        self.perception.reset()
+        self.safety.reset()
+        s = io.sensors()
+        self.arm.reset(io.time, s.q, s.v)
+        self._event("episode_start", time_limit=limit)
+        handled: list[FloatArray] = []  # perceived positions already attempted or reported
+        pending: tuple[Any, BinSpec] | None = None  # released, awaiting verification
+        try:
+            while True:
+                self._enter(Phase.RECOGNISE)
+                yield from self._joint_move(Q_VIEW)
+                if pending is not None:
+                    yield from self._advance(self.config.view_settle)
+                frame, scene = yield from self._perceive()
+                if pending is not None:
+                    self._verify(frame, *pending)
+                    pending = None
+                if not scene.ok:
+                    frame, scene = yield from self._perceive()  # one retry: a dropped frame
+                if not scene.ok:
+                    self._record(Phase.RECOGNISE, False)
+                    self._report_scene(scene.reason)
+                    break
+                self._record(Phase.RECOGNISE, True)
+                candidates = []
+                q_now = io.sensors().q
+                for est in scene.objects:
+                    if self._in_bin(est) or any(
+                        np.linalg.norm(np.asarray(est.position)[:2] - p[:2]) < 0.03
+                        for p in handled
+                    ):
+                        continue
+                    self._neighbours = neighbours_of(scene.objects, est)
+                    problem = self._feasibility(est, q_now)
+                    if problem is not None:
+                        self._report(est, *problem)
+                        handled.append(np.asarray(est.position))
+                        continue
+                    candidates.append(est)
+                if not candidates:
+                    break
+                est = min(
+                    candidates, key=lambda e: float(np.linalg.norm(np.asarray(e.position)[:2]))
+                )
+                self._target = est
+                self._neighbours = neighbours_of(scene.objects, est)
+                handled.append(np.asarray(est.position))
+                released = yield from self._handle(est)
+                if released is not None:
+                    pending = released
+        except _Stop:
+            self._outcome.timed_out = True
+            self._event("timeout", time=io.time)
+        self._outcome.time = io.time
+        self._event(
+            "episode_end",
+            delivered=len(self._outcome.delivered),
+            failed=len(self._outcome.failed),
+            reports=len(self._outcome.reports),
+        )
+        return self._outcome
+
+    def _in_bin(self, est: Any) -> bool:
+        """Whether an estimate lies inside a bin's footprint (already sorted)."""
+        p = np.asarray(est.position)
+        return any(
+            abs(p[0] - b.position[0]) < 0.5 * b.size[0] and abs(p[1] - b.position[1]) < 0.5 * b.size[1]
+            for b in self.scenario.bins
+        )
+
+    def _report_scene(self, reason: str) -> None:
+        io = self._io
+        assert io is not None
+        self._outcome.reports.append(
+            InfeasibleReport(
+                episode=self._episode,
+                label="scene",
+                position=(0.0, 0.0, 0.0),
+                code="not_perceivable",
+                message=f"cannot perceive the scene: {reason}",
+                time=io.time,
+            )
+        )
+        self._event("infeasible", code="not_perceivable", message=reason, label="scene")
+
+    def _verify(self, frame: Frame, est: Any, bin_spec: BinSpec) -> None:
+        """Phase 4's check from an overhead frame: right bin, at rest, undamaged."""
+        io = self._io
+        assert io is not None
+        verdict = self.perception.verify(frame, est, bin_spec, io.sensors().q)
+        ok = bool(getattr(verdict, "ok", verdict))
+        self._record(Phase.DELIVERY, ok)
+        (self._outcome.delivered if ok else self._outcome.failed).append(_label(est))
+        self._event("verified", ok=ok, bin=bin_spec.name, detail=str(getattr(verdict, "reason", "")))
+
+    def _handle(self, est: Any) -> Generator[DecisionPoint, Residual | None, tuple[Any, BinSpec] | None]:
+        """Grasp, transport and release one object; returns it (and its bin) when released."""
+        io = self._io
+        assert io is not None
+        label = _label(est)
+        bin_spec = self._bin_for(est.material)
+        assert bin_spec is not None  # checked by _feasibility
+        for attempt in range(self.config.max_attempts):
+            self._enter(Phase.GRASP, object=label, attempt=attempt)
+            alternative = attempt > 0 or self.reanalysing(Phase.GRASP)
+            grasp = yield from self._grasp(est, alternative)
+            self._record(Phase.GRASP, grasp is not None)
+            if grasp is None:
+                # Retreat and look again from the view pose before the next attempt.
+                yield from self._retreat_open()
+                yield from self._joint_move(Q_VIEW)
+                _, scene = yield from self._perceive()
+                if scene.ok:
+                    seen = self._nearest(scene, est, 0.1)
+                    if seen is None:
+                        break
+                    est = seen
+                    self._neighbours = neighbours_of(scene.objects, est)
+                continue
+            self._enter(Phase.TRANSPORT, object=label, bin=bin_spec.name)
+            carried = yield from self._transport(est, grasp, bin_spec)
+            self._record(Phase.TRANSPORT, carried)
+            if not carried:
+                self._outcome.failed.append(label)
+                yield from self._retreat_open()
+                return None
+            self._enter(Phase.DELIVERY, object=label, bin=bin_spec.name)
+            yield from self._release()
+            return est, bin_spec
+        self._outcome.failed.append(label)
+        return None
+
+    # ------------------------------------------------------------------ phase 2
+    def _grasp(self, est: Any, alternative: bool) -> Generator[DecisionPoint, Residual | None, Grasp | None]:
+        io = self._io
+        assert io is not None
+        s = io.sensors()
+        try:
+            grasp = self._plan_grasp(est, s.q, alternative)
+        except InfeasibleTask:
+            grasp = self._plan_grasp(est, s.q, False)
+        force = self._grip_force(est, grasp)
+        self._held_crush = self.catalog.material(est.material).crush_force
+        self._set_grip(GripperCommand(width=grasp.opening, force=20.0, speed=0.1))
+        # Approach the pre-grasp: the planner's path to its IK configuration, then the MPC.
+        q_pre = self._ik(grasp.T_pregrasp, s.q)
+        yield from self._joint_move(q_pre)
+        # Track the object while settling over it; correct the target when it moves.
+        est = yield from self._track_over(est, grasp, alternative)
+        if est is None:
+            return None
+        grasp = self._plan_grasp(est, io.sensors().q, alternative)
+        yield from self._move_tcp(PoseTarget.from_matrix(grasp.T_pregrasp), 1.5)
+        # Wrist camera from the pre-grasp: the close-up refines position and yaw.
+        _, scene = yield from self._perceive(C.WRIST_CAMERA)
+        refined = self._nearest(scene, est, 0.04) if scene.ok else None
+        if refined is not None:
+            est = refined
+            grasp = self._plan_grasp(est, io.sensors().q, alternative)
+            yield from self._move_tcp(PoseTarget.from_matrix(grasp.T_pregrasp), 1.0)
+        yield from self._line(grasp.T_grasp, self.config.descent_speed)
+        force = self._grip_force(est, grasp)
+        force = float(np.clip(force + self._residual.grip_force, self.config.grasp_force_floor,
+                              min(self._held_crush, self.limits.gripper_force_max)))
+        self._outcome.grip_forces.append((force, self._held_crush))
+        self._set_grip(GripperCommand(width=0.0, force=force, speed=0.1))
+        yield from self._advance(1.2, lambda: self._closed(force))
+        yield from self._advance(0.1)
+        s = io.sensors()
+        if not self._holding(s, force):
+            self._event("grasp_failed", width=s.gripper_width, finger_forces=s.finger_forces.tolist())
+            return None
+        f_before = float(np.linalg.norm(s.wrist_force)) if s.ft_valid else math.nan
+        yield from self._line(grasp.T_lift, self.config.lift_speed)
+        s = io.sensors()
+        if not self._holding(s, force):
+            self._event("grasp_failed", stage="lift", width=s.gripper_width)
+            return None
+        if s.ft_valid and math.isfinite(f_before):
+            payload = (float(np.linalg.norm(s.wrist_force)) - f_before) / 9.81
+            self._event("weighed", payload_kg=payload)
+            if payload > self.limits.payload_max:
+                self._report(est, "too_heavy", f"{_label(est)}: weighs {payload:.2f} kg with the "
+                             f"wrist sensor, above the {self.limits.payload_max:.1f} kg payload")
+                yield from self._line(grasp.T_grasp, self.config.descent_speed)
+                yield from self._retreat_open()
+                return None
+        self._event("grasped", force=force, width=s.gripper_width)
+        return grasp
+
+    def _closed(self, force: float) -> bool:
+        s = self._io.sensors() if self._io else None
+        if s is None:
+            return False
+        loaded = s.fingers_valid and float(np.min(s.finger_forces)) > 0.8 * force
+        return bool(loaded or s.gripper_width < 0.002)
+
+    def _holding(self, s: SensorReadings, force: float) -> bool:
+        if s.gripper_width < 0.003:
+            return False  # closed on nothing: "closed but the object stayed"
+        if not s.fingers_valid:
+            return True  # the width alone says something is between the fingers
+        return bool(float(np.min(s.finger_forces)) > self.config.slip_ratio * force)
+
+    def _nearest(self, scene: Any, est: Any, radius: float) -> Any:
+        best, dist = None, radius
+        for other in scene.objects:
+            if other.material != est.material and other.confidence > 0.9 and est.confidence > 0.9:
+                continue
+            d = float(np.linalg.norm(np.asarray(other.position)[:2] - np.asarray(est.position)[:2]))
+            if d < dist:
+                best, dist = other, d
+        return best
+
+    def _track_over(self, est: Any, grasp: Grasp, alternative: bool) -> Generator[DecisionPoint, Residual | None, Any]:
+        """Settle over the object while re-perceiving; follow it if it moves."""
+        io = self._io
+        assert io is not None
+        target_T = grasp.T_pregrasp
+        self.arm.set_target(PoseTarget.from_matrix(target_T))
+        last_move = None
+        for _ in range(int(2.0 / self.config.perception_period)):
+            t_frame = io.time
+            # Over the object the arm hides it from the overhead camera; the wrist camera
+            # looks straight down at it.
+            _, scene = yield from self._perceive(C.WRIST_CAMERA)
+            if scene.ok:
+                seen = self._nearest(scene, est, 0.15)
+                if seen is not None:
+                    moved = float(np.linalg.norm(np.asarray(seen.position)[:2] - np.asarray(est.position)[:2]))
+                    est = seen
+                    if moved > self.config.moved_threshold:
+                        grasp = self._plan_grasp(est, io.sensors().q, alternative)
+                        self.arm.set_target(PoseTarget.from_matrix(grasp.T_pregrasp))
+                        latency = io.time - t_frame
+                        self._outcome.reaction_latencies.append(latency)
+                        self._event("target_moved", moved=moved, latency=latency)
+                        last_move = io.time
+                        continue
+            if last_move is None or io.time - last_move > 0.3:
+                s = io.sensors()
+                e = self.arm.mpc.pose_error(s.q, PoseTarget.from_matrix(grasp.T_pregrasp), s.gripper_width)
+                if np.linalg.norm(e[:3]) < 0.01 and np.linalg.norm(s.v) < 0.1:
+                    return est
+            yield from self._advance(max(self.config.perception_period - self.config.perception_delay, 0.0))
+        return est
+
+    # ------------------------------------------------------------------ phase 3
+    def _place_pose(self, est: Any, bin_spec: BinSpec) -> FloatArray:
+        s = self._io.sensors() if self._io else None
+        assert s is not None
+        R = self.arm.mpc.tcp_pose(s.q, s.gripper_width).rotation
+        slot = self._slot[bin_spec.name]
+        self._slot[bin_spec.name] += 1
+        inner = 0.5 * np.array(bin_spec.size[:2]) - bin_spec.wall
+        offsets = [(0.0, 0.0), (0.4, 0.4), (-0.4, -0.4), (0.4, -0.4), (-0.4, 0.4)]
+        dx, dy = offsets[slot % len(offsets)]
+        # height of the TCP above the object's bottom (the object hangs below the TCP)
+        height = object_height(est.shape, est.size, est.lying)
+        tcp_above_bottom = min(0.5 * height, height - 0.3 * 0.00925)
+        T = np.eye(4)
+        T[:3, :3] = R
+        T[:3, 3] = (
+            bin_spec.position[0] + dx * inner[0],
+            bin_spec.position[1] + dy * inner[1],
+            bin_spec.wall + self.config.place_clearance + tcp_above_bottom,
+        )
+        return T
+
+    def _transport(self, est: Any, grasp: Grasp, bin_spec: BinSpec) -> Generator[DecisionPoint, Residual | None, bool]:
+        io = self._io
+        assert io is not None
+        s = io.sensors()
+        T_place = self._place_pose(est, bin_spec)
+        T_above = T_place.copy()
+        T_above[2, 3] = T_place[2, 3] + bin_spec.size[2] + self.config.above_bin
+        self._last_place = T_place
+        try:
+            q_above = self._ik(T_above, s.q)
+        except NoSolutionFound as err:
+            self._report(est, "placement_blocked", f"{_label(est)}: no reachable pose above "
+                         f"{bin_spec.name}: {err}")
+            return False
+        self.checker.attach(est.shape, est.size, object_name=None)
+        try:
+            yield from self._joint_move(q_above)
+        except InfeasibleTask as err:
+            self._report(est, err.code, f"{_label(est)}: {err}")
+            return False
+        finally:
+            self.checker.detach()
+        s = io.sensors()
+        return self._holding(s, self._grip.force)
+
+    # ------------------------------------------------------------------ phase 4
+    def _release(self) -> Iterator[DecisionPoint]:
+        """Lower into the bin, open, retreat; verification waits for the next overhead frame."""
+        io = self._io
+        assert io is not None
+        yield from self._line(self._last_place, self.config.descent_speed)
+        self._set_grip(GripperCommand(width=self.limits.gripper_width_max, force=20.0, speed=0.1))
+        self._held_crush = math.inf
+        yield from self._advance(0.5, lambda: io.sensors().gripper_width > 0.075)
+        yield from self._retreat_open()
+
+    def _retreat_open(self) -> Iterator[DecisionPoint]:
+        """Open the hand and move straight up 10 cm."""
+        io = self._io
+        assert io is not None
+        self._set_grip(GripperCommand(width=self.limits.gripper_width_max, force=20.0, speed=0.1))
+        s = io.sensors()
+        T = np.asarray(self.arm.mpc.tcp_pose(s.q, s.gripper_width).homogeneous)
+        T[2, 3] += 0.1
+        yield from self._line(T, self.config.lift_speed)
+

@@ -1,0 +1,82 @@
+"""Ground-truth perception for testing the controller on its own (never used by the package).
+
+It answers from the simulator's truth what the real perception answers from images, so a
+controller test fails only for the controller's own reasons.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+from scipy.spatial.transform import Rotation
+
+from adaptarm.models.catalog import Shape
+from adaptarm.sim.world import World
+
+
+@dataclass(frozen=True)
+class OracleEstimate:
+    track_id: int
+    shape: Shape
+    material: str
+    lying: bool
+    position: np.ndarray
+    yaw: float
+    size: tuple[float, ...]
+    confidence: float = 1.0
+
+
+@dataclass(frozen=True)
+class OracleScene:
+    ok: bool = True
+    reason: str = ""
+    objects: list[Any] = field(default_factory=list)
+
+
+@dataclass(frozen=True)
+class OracleVerdict:
+    ok: bool
+    reason: str
+
+
+class OraclePerception:
+    """Reads object poses and classes from the world; skips objects in bins or held."""
+
+    def __init__(self, world: World) -> None:
+        self.world = world
+
+    def reset(self) -> None:
+        pass
+
+    def perceive(self, frame: Any, q: np.ndarray) -> OracleScene:
+        objects = []
+        for k, (state, spec) in enumerate(
+            zip(self.world.truth(), self.world.active_scenario.objects, strict=True)
+        ):
+            if state.bin is not None or state.held or state.dropped or state.position[2] < -0.05:
+                continue
+            R = Rotation.from_quat(state.quat[[1, 2, 3, 0]])
+            if spec.shape == Shape.CYLINDER and spec.lying:
+                axis = R.apply([0.0, 0.0, 1.0])
+                yaw = float(np.arctan2(axis[1], axis[0]))
+            else:
+                yaw = float(R.as_euler("xyz")[2])
+            objects.append(
+                OracleEstimate(
+                    track_id=k,
+                    shape=spec.shape,
+                    material=spec.material,
+                    lying=spec.lying,
+                    position=state.position.copy(),
+                    yaw=yaw,
+                    size=tuple(spec.size),
+                )
+            )
+        return OracleScene(objects=objects)
+
+    def verify(self, frame: Any, estimate: Any, bin_spec: Any, q: np.ndarray) -> OracleVerdict:
+        state = self.world.truth()[estimate.track_id]
+        ok = state.bin == bin_spec.name and not state.damaged
+        return OracleVerdict(ok=ok, reason=f"in {state.bin}, damaged={state.damaged}")
