@@ -92,6 +92,8 @@ class ArmController:
         self._path_t0 = 0.0
         #: The joint reference (q, q̇, q̈) of the last step: what the drives were asked to do.
         self.reference: tuple[FloatArray, FloatArray, FloatArray] | None = None
+        self._a_prev: FloatArray | None = None
+        self._jerk_step = 0.9 * self.limits.j_max * physics_dt
 
     def reset(self, t: float, q: npt.ArrayLike, v: npt.ArrayLike | None = None) -> None:
         """Start at time ``t`` [s] from the measured state; no target: hold ``q``."""
@@ -100,6 +102,7 @@ class ArmController:
         self.last_result = None
         self.counters = ArmCounters()
         self._tau_prev = None
+        self._a_prev = None
         self._step = 0
         self._path = None
 
@@ -167,6 +170,13 @@ class ArmController:
             if plan is None:
                 raise ConfigError("call reset() before step()", field="plan")
             q_ref, v_ref, a_ref = plan.sample(t)
+        if self._a_prev is not None:
+            # The plan's acceleration is piecewise constant (it steps at node boundaries and
+            # when a new plan arrives); limiting its change per step keeps the commanded jerk
+            # within q⃛max — the reference stays jerk-limited by construction.
+            step = self._jerk_step
+            a_ref = np.clip(a_ref, self._a_prev - step, self._a_prev + step)
+        self._a_prev = a_ref
         self.reference = (q_ref, v_ref, a_ref)
         tau = self.inner.torque(q, v, q_ref, v_ref, a_ref, width)
         if self._tau_prev is not None:

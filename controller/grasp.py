@@ -31,8 +31,12 @@ FloatArray = npt.NDArray[np.float64]
 
 #: Half-height of the finger pads around the TCP along the approach axis [m] (18.5 mm pads).
 PAD_HALF_HEIGHT = 0.00925
-#: From the TCP to the lowest point of the hand's body (the finger bases) along the approach axis.
-HAND_CLEARANCE = 0.045  # [m]
+#: From the TCP to the lowest point of the hand's body along the approach axis [m] (the hand's
+#: collision mesh reaches 66 mm out of the flange; the TCP is 103.4 mm out).
+HAND_CLEARANCE = 0.037
+#: Half extents [m] of the hand body's lowest part in the TCP frame (x, y): it is 0.2 m long
+#: along the closing axis, so it can touch objects beside the grasped one.
+HAND_HALF_FOOTPRINT = (0.02, 0.102)
 
 
 @dataclass(frozen=True, kw_only=True)
@@ -186,7 +190,9 @@ def plan_top_grasp(
         )
     if not 0 <= option < len(options):
         raise ConfigError(
-            f"{name} has {len(options)} pinch(es) that fit", field="option", value=option,
+            f"{name} has {len(options)} pinch(es) that fit",
+            field="option",
+            value=option,
             allowed=f"0…{len(options) - 1}",
         )
     width, offset = options[option]
@@ -246,25 +252,32 @@ _PAD_THICKNESS = 0.0152  # [m]
 
 
 def finger_clearance(grasp: Grasp, neighbours: list[Neighbour], margin: float = 0.005) -> float:
-    """Smallest horizontal gap [m] between the open fingers at the grasp and any neighbour.
+    """Smallest horizontal gap [m] between the hand at the grasp and any neighbour.
 
-    The fingers are the two pads at ± (opening / 2) along the closing axis, over the height they
-    reach down to; a neighbour counts only if its top is above the pads' lowest point.
-    Negative means the fingers would hit it (``margin`` included).
+    Checked: the two open fingers' pads at ± (opening / 2) along the closing axis, down to
+    their lowest point, and the hand's body (:data:`HAND_HALF_FOOTPRINT`) from
+    :data:`HAND_CLEARANCE` above the TCP up. A neighbour counts for a part only if its top is
+    above that part's lowest point. Negative means the hand would hit it (``margin`` included).
     """
     T = grasp.T_grasp
     x_axis, y_axis = T[:2, 0], T[:2, 1]
-    bottom = T[2, 3] - PAD_HALF_HEIGHT
+    parts = [
+        (
+            T[:2, 3] + side * (0.5 * grasp.opening + 0.5 * _PAD_THICKNESS) * y_axis,
+            np.array([_PAD_HALF_X, 0.5 * _PAD_THICKNESS]),
+            T[2, 3] - PAD_HALF_HEIGHT,
+        )
+        for side in (-1.0, 1.0)
+    ]
+    parts.append((T[:2, 3], np.asarray(HAND_HALF_FOOTPRINT), T[2, 3] + HAND_CLEARANCE))
     gap = math.inf
-    for side in (-1.0, 1.0):
-        centre = T[:2, 3] + side * (0.5 * grasp.opening + 0.5 * _PAD_THICKNESS) * y_axis
+    for centre, half, bottom in parts:
         for n in neighbours:
             if n.top < bottom:
                 continue
             d = np.asarray(n.position[:2]) - centre
-            # distance from the neighbour's centre to the pad's rectangle (in its own axes)
+            # distance from the neighbour's centre to the part's rectangle (in its own axes)
             local = np.array([d @ x_axis, d @ y_axis])
-            half = np.array([_PAD_HALF_X, 0.5 * _PAD_THICKNESS])
             outside = np.maximum(np.abs(local) - half, 0.0)
             gap = min(gap, float(np.linalg.norm(outside)) - n.radius - margin)
     return gap

@@ -32,9 +32,9 @@ from __future__ import annotations
 import enum
 import math
 from collections import deque
-from collections.abc import Callable, Generator, Iterator
+from collections.abc import Callable, Generator
 from dataclasses import dataclass, field
-from typing import Any, Protocol
+from typing import Any, Protocol, TypeVar
 
 import numpy as np
 import numpy.typing as npt
@@ -52,7 +52,13 @@ from adaptarm.controller.grasp import (
     object_height,
     plan_top_grasp,
 )
-from adaptarm.controller.grip import GripConfig, GripInfeasible, GripTask, build_grip_allocation, solve_grip
+from adaptarm.controller.grip import (
+    GripConfig,
+    GripInfeasible,
+    GripTask,
+    build_grip_allocation,
+    solve_grip,
+)
 from adaptarm.controller.ik import IkSolver
 from adaptarm.controller.mpc import PoseTarget
 from adaptarm.controller.planner import JointPlanner, PlannerConfig
@@ -68,6 +74,7 @@ from adaptarm.sim.scenario import BinSpec, Scenario
 from adaptarm.sim.world import SensorReadings
 
 FloatArray = npt.NDArray[np.float64]
+T = TypeVar("T")
 
 
 class Phase(enum.StrEnum):
@@ -247,7 +254,7 @@ class SupervisorConfig:
     max_attempts: int = 2
     success_window: int = 10
     reanalysis_threshold: float = 0.5
-    place_clearance: float = 0.01  # [m]
+    place_clearance: float = 0.02  # [m]
     above_bin: float = 0.12  # [m]
     view_settle: float = 0.3  # [s]
     tcp_speed_max: float = 0.8  # [m/s]
@@ -391,9 +398,11 @@ class Residual:
 
 
 EpisodeGenerator = Generator[DecisionPoint, Residual | None, EpisodeOutcome]
+#: A sub-step of an episode: yields decision points, receives residuals, returns a ``T``.
+Step = Generator[DecisionPoint, Residual | None, T]
 
 
-class _Stop(Exception):  # noqa: N818 (control flow inside an episode, never escapes it)
+class _Stop(Exception):
     """The episode's time is up."""
 
 
@@ -421,7 +430,7 @@ def _label(est: Any) -> str:
     return f"{est.material} {shape} at ({p[0]:.2f}, {p[1]:.2f}) m"
 
 
-# --------------------------------------------------------------------------------------- the supervisor
+# ------------------------------------------------------------------------------ the supervisor
 class Supervisor:
     """Runs episodes of the sorting task on a robot.
 
@@ -481,10 +490,17 @@ class Supervisor:
         self._slot = {b.name: 0 for b in scenario.bins}
         self._last_place = np.eye(4)
         self._neighbours: list[Neighbour] = []
+        self._q_lo = np.asarray(self.limits.q_min)
+        self._q_hi = np.asarray(self.limits.q_max)
+        #: Closest approach of each joint to its position limits over the episode [rad].
+        self.min_margin = np.full(7, np.inf)
 
     # ------------------------------------------------------------------ events
     def _event(self, kind: str, **fields: Any) -> None:
-        event = {"t": round(self._io.time, 4) if self._io else 0.0, "episode": self._episode}
+        event: dict[str, Any] = {
+            "t": round(self._io.time, 4) if self._io else 0.0,
+            "episode": self._episode,
+        }
         event.update(event=kind, **fields)
         if self._on_event is not None:
             self._on_event(event)
@@ -519,7 +535,7 @@ class Supervisor:
         return float(np.clip(slow * self._residual.speed_scale, 0.05, 1.0))
 
     # ------------------------------------------------------------------ the low-level loop
-    def _advance(self, seconds: float, until: Callable[[], bool] | None = None) -> Iterator[DecisionPoint]:
+    def _advance(self, seconds: float, until: Callable[[], bool] | None = None) -> Step[None]:
         """Run the physics and the arm controller for up to ``seconds`` (or until ``until()``).
 
         Yields a :class:`DecisionPoint` at every decision tick.
@@ -539,6 +555,9 @@ class Supervisor:
             if ref is not None:
                 self.safety.check_command(io.time, q=ref[0], v=ref[1], a=ref[2], tau=tau)
             self.safety.check_state(io.time, s.q, s.v)
+            np.minimum(
+                self.min_margin, np.minimum(s.q - self._q_lo, self._q_hi - s.q), out=self.min_margin
+            )
             io.step(tau, self._grip)
             if io.time >= self._next_decision:
                 self._next_decision = io.time + self.config.decision_period
@@ -546,41 +565,61 @@ class Supervisor:
                 if residual is not None:
                     self._residual = residual
 
-    def _set_grip(self, command: GripperCommand) -> None:
+    def _set_grip(self, command: GripperCommand, *, squeeze: bool = False) -> None:
+        """Send a hand command; a squeeze is checked against the held object's crush limit."""
         io = self._io
         assert io is not None
         self._grip = command
-        if command.width < io.sensors().gripper_width:  # a squeeze, not an opening
+        if squeeze:
             self.safety.check_grip(io.time, command.force, self._held_crush)
 
-    def _move_tcp(self, target: Any, timeout: float, speed: float = 1.0) -> Iterator[DecisionPoint]:
-        """Track a TCP reference with the MPC until it converges or ``timeout`` [s]."""
+    def _move_tcp(
+        self, target: Any, timeout: float, speed: float = 1.0, tolerance: float = 0.002
+    ) -> Step[None]:
+        """Track a TCP reference with the MPC until within ``tolerance`` [m] or ``timeout`` [s].
+
+        Arrival also needs the arm nearly at rest and the orientation within 10 × tolerance rad.
+        """
         self.arm.set_target(target, min(speed * self._speed(), 1.0))
         io = self._io
         assert io is not None
-        final = PoseTarget(position=np.asarray(target.position), rotation=np.asarray(target.rotation))
+        final = PoseTarget(
+            position=np.asarray(target.position), rotation=np.asarray(target.rotation)
+        )
 
         def arrived() -> bool:
             s = io.sensors()
-            if np.linalg.norm(s.v) > 0.05:
+            if np.linalg.norm(s.v) > 25 * tolerance:
                 return False
             if hasattr(target, "done") and not target.done(io.time):
                 return False
             e = self.arm.mpc.pose_error(s.q, final, s.gripper_width)
-            return bool(np.linalg.norm(e[:3]) < 0.002 and np.linalg.norm(e[3:]) < 0.02)
+            return bool(
+                np.linalg.norm(e[:3]) < tolerance and np.linalg.norm(e[3:]) < 10 * tolerance
+            )
 
         yield from self._advance(timeout, arrived)
 
-    def _line(self, goal_T: FloatArray, speed: float, timeout: float | None = None) -> Iterator[DecisionPoint]:
+    def _line(
+        self,
+        goal_T: FloatArray,
+        speed: float,
+        timeout: float | None = None,
+        tolerance: float = 0.002,
+    ) -> Step[None]:
         """Move the TCP along a straight line to ``goal_T`` at path speed ``speed`` [m/s]."""
         io = self._io
         assert io is not None
         s = io.sensors()
         start = self.arm.mpc.tcp_pose(s.q, s.gripper_width).translation
-        line = LinearMove(start, goal_T[:3, 3], goal_T[:3, :3], io.time, v_max=speed * self._speed())
-        yield from self._move_tcp(line, timeout if timeout is not None else line.duration + 1.5)
+        line = LinearMove(
+            start, goal_T[:3, 3], goal_T[:3, :3], io.time, v_max=speed * self._speed()
+        )
+        yield from self._move_tcp(
+            line, timeout if timeout is not None else line.duration + 1.5, tolerance=tolerance
+        )
 
-    def _joint_move(self, q_goal: FloatArray, *, attached: Any = None) -> Iterator[DecisionPoint]:
+    def _joint_move(self, q_goal: FloatArray, *, attached: Any = None) -> Step[None]:
         """A collision-free, jerk-limited joint move (the planner's path when needed)."""
         io = self._io
         assert io is not None
@@ -606,11 +645,13 @@ class Supervisor:
         for t in np.arange(0.0, path.duration, 0.02):
             ref = path.sample(float(t))
             q9 = mpc._set(ref.q, width)
-            J = pin.computeFrameJacobian(mpc.model, mpc.data, q9, mpc._frame, pin.LOCAL_WORLD_ALIGNED)
+            J = pin.computeFrameJacobian(
+                mpc.model, mpc.data, q9, mpc._frame, pin.LOCAL_WORLD_ALIGNED
+            )
             peak = max(peak, float(np.linalg.norm(J[:3, :7] @ ref.v)))
         return peak
 
-    def _perceive(self, camera: str = C.OVERHEAD_CAMERA) -> Iterator[DecisionPoint]:
+    def _perceive(self, camera: str = C.OVERHEAD_CAMERA) -> Step[tuple[Frame, Any]]:
         """Take a frame, spend the perception latency in simulated time, return the estimate."""
         io = self._io
         assert io is not None
@@ -765,6 +806,7 @@ class Supervisor:
         self._deadline = io.time + limit
         self.perception.reset()
         self.safety.reset()
+        self.min_margin = np.full(7, np.inf)
         s = io.sensors()
         self.arm.reset(io.time, s.q, s.v)
         self._event("episode_start", time_limit=limit)
@@ -778,7 +820,7 @@ class Supervisor:
                     yield from self._advance(self.config.view_settle)
                 frame, scene = yield from self._perceive()
                 if pending is not None:
-                    self._verify(frame, *pending)
+                    yield from self._verify(frame, *pending)
                     pending = None
                 if not scene.ok:
                     frame, scene = yield from self._perceive()  # one retry: a dropped frame
@@ -791,8 +833,7 @@ class Supervisor:
                 q_now = io.sensors().q
                 for est in scene.objects:
                     if self._in_bin(est) or any(
-                        np.linalg.norm(np.asarray(est.position)[:2] - p[:2]) < 0.03
-                        for p in handled
+                        np.linalg.norm(np.asarray(est.position)[:2] - p[:2]) < 0.03 for p in handled
                     ):
                         continue
                     self._neighbours = neighbours_of(scene.objects, est)
@@ -801,12 +842,14 @@ class Supervisor:
                         self._report(est, *problem)
                         handled.append(np.asarray(est.position))
                         continue
-                    candidates.append(est)
+                    clear = finger_clearance(self._plan_grasp(est, q_now), self._neighbours)
+                    distance = float(np.linalg.norm(np.asarray(est.position)[:2]))
+                    candidates.append((clear < 0.0, distance, est))
                 if not candidates:
                     break
-                est = min(
-                    candidates, key=lambda e: float(np.linalg.norm(np.asarray(e.position)[:2]))
-                )
+                # Objects whose grasp clears every neighbour first, nearest first: a blocked one
+                # may be free once its neighbours are sorted.
+                est = min(candidates, key=lambda c: (c[0], c[1]))[2]
                 self._target = est
                 self._neighbours = neighbours_of(scene.objects, est)
                 handled.append(np.asarray(est.position))
@@ -829,7 +872,8 @@ class Supervisor:
         """Whether an estimate lies inside a bin's footprint (already sorted)."""
         p = np.asarray(est.position)
         return any(
-            abs(p[0] - b.position[0]) < 0.5 * b.size[0] and abs(p[1] - b.position[1]) < 0.5 * b.size[1]
+            abs(p[0] - b.position[0]) < 0.5 * b.size[0]
+            and abs(p[1] - b.position[1]) < 0.5 * b.size[1]
             for b in self.scenario.bins
         )
 
@@ -848,17 +892,30 @@ class Supervisor:
         )
         self._event("infeasible", code="not_perceivable", message=reason, label="scene")
 
-    def _verify(self, frame: Frame, est: Any, bin_spec: BinSpec) -> None:
-        """Phase 4's check from an overhead frame: right bin, at rest, undamaged."""
+    def _verify(self, frame: Frame, est: Any, bin_spec: BinSpec) -> Step[None]:
+        """Phase 4's check from an overhead frame: right bin, at rest, undamaged.
+
+        An object still rolling or settling fails the check; it is looked at again up to
+        twice, 0.4 s apart, before the delivery counts as failed.
+        """
         io = self._io
         assert io is not None
-        verdict = self.perception.verify(frame, est, bin_spec, io.sensors().q)
-        ok = bool(getattr(verdict, "ok", verdict))
+        for attempt in range(3):
+            if attempt:
+                yield from self._advance(0.4)
+                frame = io.render(
+                    C.OVERHEAD_CAMERA, self.config.camera_width, self.config.camera_height
+                )
+            verdict = self.perception.verify(frame, est, bin_spec, io.sensors().q)
+            ok = bool(getattr(verdict, "ok", verdict))
+            if ok:
+                break
         self._record(Phase.DELIVERY, ok)
         (self._outcome.delivered if ok else self._outcome.failed).append(_label(est))
-        self._event("verified", ok=ok, bin=bin_spec.name, detail=str(getattr(verdict, "reason", "")))
+        detail = str(getattr(verdict, "reason", ""))
+        self._event("verified", ok=ok, bin=bin_spec.name, detail=detail, looks=attempt + 1)
 
-    def _handle(self, est: Any) -> Generator[DecisionPoint, Residual | None, tuple[Any, BinSpec] | None]:
+    def _handle(self, est: Any) -> Step[tuple[Any, BinSpec] | None]:
         """Grasp, transport and release one object; returns it (and its bin) when released."""
         io = self._io
         assert io is not None
@@ -896,7 +953,7 @@ class Supervisor:
         return None
 
     # ------------------------------------------------------------------ phase 2
-    def _grasp(self, est: Any, alternative: bool) -> Generator[DecisionPoint, Residual | None, Grasp | None]:
+    def _grasp(self, est: Any, alternative: bool) -> Step[Grasp | None]:
         io = self._io
         assert io is not None
         s = io.sensors()
@@ -906,7 +963,10 @@ class Supervisor:
             grasp = self._plan_grasp(est, s.q, False)
         force = self._grip_force(est, grasp)
         self._held_crush = self.catalog.material(est.material).crush_force
-        self._set_grip(GripperCommand(width=grasp.opening, force=20.0, speed=0.1))
+        # Open to the approach width; its force limit stays under the crush limit too, in case
+        # a finger meets the object on the way.
+        open_force = min(20.0, 0.8 * self._held_crush)
+        self._set_grip(GripperCommand(width=grasp.opening, force=open_force, speed=0.1))
         # Approach the pre-grasp: the planner's path to its IK configuration, then the MPC.
         q_pre = self._ik(grasp.T_pregrasp, s.q)
         yield from self._joint_move(q_pre)
@@ -925,18 +985,25 @@ class Supervisor:
             yield from self._move_tcp(PoseTarget.from_matrix(grasp.T_pregrasp), 1.0)
         yield from self._line(grasp.T_grasp, self.config.descent_speed)
         force = self._grip_force(est, grasp)
-        force = float(np.clip(force + self._residual.grip_force, self.config.grasp_force_floor,
-                              min(self._held_crush, self.limits.gripper_force_max)))
+        force = float(
+            np.clip(
+                force + self._residual.grip_force,
+                self.config.grasp_force_floor,
+                min(self._held_crush, self.limits.gripper_force_max),
+            )
+        )
         self._outcome.grip_forces.append((force, self._held_crush))
-        self._set_grip(GripperCommand(width=0.0, force=force, speed=0.1))
+        self._set_grip(GripperCommand(width=0.0, force=force, speed=0.1), squeeze=True)
         yield from self._advance(1.2, lambda: self._closed(force))
         yield from self._advance(0.1)
         s = io.sensors()
         if not self._holding(s, force):
-            self._event("grasp_failed", width=s.gripper_width, finger_forces=s.finger_forces.tolist())
+            self._event(
+                "grasp_failed", width=s.gripper_width, finger_forces=s.finger_forces.tolist()
+            )
             return None
         f_before = float(np.linalg.norm(s.wrist_force)) if s.ft_valid else math.nan
-        yield from self._line(grasp.T_lift, self.config.lift_speed)
+        yield from self._line(grasp.T_lift, self.config.lift_speed, tolerance=0.005)
         s = io.sensors()
         if not self._holding(s, force):
             self._event("grasp_failed", stage="lift", width=s.gripper_width)
@@ -945,8 +1012,12 @@ class Supervisor:
             payload = (float(np.linalg.norm(s.wrist_force)) - f_before) / 9.81
             self._event("weighed", payload_kg=payload)
             if payload > self.limits.payload_max:
-                self._report(est, "too_heavy", f"{_label(est)}: weighs {payload:.2f} kg with the "
-                             f"wrist sensor, above the {self.limits.payload_max:.1f} kg payload")
+                self._report(
+                    est,
+                    "too_heavy",
+                    f"{_label(est)}: weighs {payload:.2f} kg with the "
+                    f"wrist sensor, above the {self.limits.payload_max:.1f} kg payload",
+                )
                 yield from self._line(grasp.T_grasp, self.config.descent_speed)
                 yield from self._retreat_open()
                 return None
@@ -977,7 +1048,7 @@ class Supervisor:
                 best, dist = other, d
         return best
 
-    def _track_over(self, est: Any, grasp: Grasp, alternative: bool) -> Generator[DecisionPoint, Residual | None, Any]:
+    def _track_over(self, est: Any, grasp: Grasp, alternative: bool) -> Step[Any]:
         """Settle over the object while re-perceiving; follow it if it moves."""
         io = self._io
         assert io is not None
@@ -992,7 +1063,9 @@ class Supervisor:
             if scene.ok:
                 seen = self._nearest(scene, est, 0.15)
                 if seen is not None:
-                    moved = float(np.linalg.norm(np.asarray(seen.position)[:2] - np.asarray(est.position)[:2]))
+                    moved = float(
+                        np.linalg.norm(np.asarray(seen.position)[:2] - np.asarray(est.position)[:2])
+                    )
                     est = seen
                     if moved > self.config.moved_threshold:
                         grasp = self._plan_grasp(est, io.sensors().q, alternative)
@@ -1004,10 +1077,14 @@ class Supervisor:
                         continue
             if last_move is None or io.time - last_move > 0.3:
                 s = io.sensors()
-                e = self.arm.mpc.pose_error(s.q, PoseTarget.from_matrix(grasp.T_pregrasp), s.gripper_width)
+                e = self.arm.mpc.pose_error(
+                    s.q, PoseTarget.from_matrix(grasp.T_pregrasp), s.gripper_width
+                )
                 if np.linalg.norm(e[:3]) < 0.01 and np.linalg.norm(s.v) < 0.1:
                     return est
-            yield from self._advance(max(self.config.perception_period - self.config.perception_delay, 0.0))
+            yield from self._advance(
+                max(self.config.perception_period - self.config.perception_delay, 0.0)
+            )
         return est
 
     # ------------------------------------------------------------------ phase 3
@@ -1032,7 +1109,7 @@ class Supervisor:
         )
         return T
 
-    def _transport(self, est: Any, grasp: Grasp, bin_spec: BinSpec) -> Generator[DecisionPoint, Residual | None, bool]:
+    def _transport(self, est: Any, grasp: Grasp, bin_spec: BinSpec) -> Step[bool]:
         io = self._io
         assert io is not None
         s = io.sensors()
@@ -1043,8 +1120,11 @@ class Supervisor:
         try:
             q_above = self._ik(T_above, s.q)
         except NoSolutionFound as err:
-            self._report(est, "placement_blocked", f"{_label(est)}: no reachable pose above "
-                         f"{bin_spec.name}: {err}")
+            self._report(
+                est,
+                "placement_blocked",
+                f"{_label(est)}: no reachable pose above {bin_spec.name}: {err}",
+            )
             return False
         self.checker.attach(est.shape, est.size, object_name=None)
         try:
@@ -1058,17 +1138,17 @@ class Supervisor:
         return self._holding(s, self._grip.force)
 
     # ------------------------------------------------------------------ phase 4
-    def _release(self) -> Iterator[DecisionPoint]:
+    def _release(self) -> Step[None]:
         """Lower into the bin, open, retreat; verification waits for the next overhead frame."""
         io = self._io
         assert io is not None
-        yield from self._line(self._last_place, self.config.descent_speed)
+        yield from self._line(self._last_place, self.config.lift_speed, tolerance=0.004)
         self._set_grip(GripperCommand(width=self.limits.gripper_width_max, force=20.0, speed=0.1))
         self._held_crush = math.inf
         yield from self._advance(0.5, lambda: io.sensors().gripper_width > 0.075)
         yield from self._retreat_open()
 
-    def _retreat_open(self) -> Iterator[DecisionPoint]:
+    def _retreat_open(self) -> Step[None]:
         """Open the hand and move straight up 10 cm."""
         io = self._io
         assert io is not None
@@ -1076,5 +1156,4 @@ class Supervisor:
         s = io.sensors()
         T = np.asarray(self.arm.mpc.tcp_pose(s.q, s.gripper_width).homogeneous)
         T[2, 3] += 0.1
-        yield from self._line(T, self.config.lift_speed)
-
+        yield from self._line(T, self.config.lift_speed, tolerance=0.01)

@@ -27,6 +27,15 @@ from adaptarm.errors import (
 
 __version__ = "0.1.0"
 
+
+def __getattr__(name: str) -> object:
+    # The run API pulls in the whole stack; import it on first use, not with the package.
+    if name in ("run", "Session", "RunResult"):
+        from adaptarm import api
+
+        return getattr(api, name)
+    raise AttributeError(f"module 'adaptarm' has no attribute {name!r}")
+
 __all__ = [
     "AdaptarmError",
     "ConfigError",
@@ -34,7 +43,10 @@ __all__ = [
     "NoSolutionFound",
     "PerceptionError",
     "RenderError",
+    "RunResult",
     "SafetyViolation",
+    "Session",
     "SimulationError",
     "__version__",
+    "run",
 ]

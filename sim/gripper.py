@@ -84,6 +84,15 @@ class HandController:
         """
         step = command.speed * dt
         self.width_ref += min(max(command.width - self.width_ref, -step), step)
+        # Anti-windup: in contact the reference would run on toward the target width while the
+        # fingers stop at the object; opening from there would squeeze until it came back. Keep
+        # the reference within the force-saturation band below the measured width, and start an
+        # opening from the measured width.
+        floor = width - (command.force + 1.0) / self.kp
+        if self.width_ref < floor:
+            self.width_ref = floor
+        if command.width > width and self.width_ref < width:
+            self.width_ref = width
         u = self.kp * (self.width_ref - width) - self.kd * width_rate
         # Pushing open is limited too, so the fingers never slam the end stops.
         return min(max(u, -command.force), max(command.force, 20.0))

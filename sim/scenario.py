@@ -186,7 +186,7 @@ class SimSpec:
     """
 
     timestep: float = 0.001  # [s]
-    episode_time: float = 60.0  # [s] time limit per episode
+    episode_time: float = 90.0  # [s] time limit per episode
 
     def __post_init__(self) -> None:
         set_field(self, "timestep", as_float(self.timestep, field="timestep", lo=2e-4, hi=2e-3))

@@ -43,8 +43,11 @@ OVERHEAD_FOVY = 55.0
 WRIST_POS = (0.065, 0.0, 0.02)
 #: Vertical field of view of the wrist camera [deg].
 WRIST_FOVY = 70.0
-#: Torsional friction [m] of objects against the pads (condim 4) so a pinched object cannot spin.
+#: Torsional friction [m] of objects against the pads, so a pinched object cannot spin.
 TORSIONAL_FRICTION = 0.005
+#: Rolling resistance [m] (MuJoCo condim 6): without it a sphere released in a bin rolls on for
+#: seconds; real balls stop within a few centimetres.
+ROLLING_FRICTION = 0.002
 
 
 @dataclass(frozen=True)
@@ -317,8 +320,8 @@ def build_scene_spec(
             size=size,
             mass=true_mass,
             material=mat_name,
-            friction=[mu, TORSIONAL_FRICTION, 0.0001],
-            condim=4,
+            friction=[mu, TORSIONAL_FRICTION, ROLLING_FRICTION],
+            condim=6,
             # Higher priority than the pads: the contact takes the object's (material) friction
             # and these stiffer-than-default contact parameters (≈ 1 mm of penetration under a
             # 25 N squeeze instead of ≈ 2 mm; the time constant stays ≥ 2 physics steps).

@@ -18,6 +18,8 @@ from adaptarm.sim.world import World
 
 @dataclass(frozen=True)
 class OracleEstimate:
+    """An object as the oracle sees it (the fields the supervisor reads)."""
+
     track_id: int
     shape: Shape
     material: str
@@ -30,6 +32,8 @@ class OracleEstimate:
 
 @dataclass(frozen=True)
 class OracleScene:
+    """A perception result: always ok."""
+
     ok: bool = True
     reason: str = ""
     objects: list[Any] = field(default_factory=list)
@@ -37,6 +41,8 @@ class OracleScene:
 
 @dataclass(frozen=True)
 class OracleVerdict:
+    """A verification answer."""
+
     ok: bool
     reason: str
 
@@ -48,9 +54,10 @@ class OraclePerception:
         self.world = world
 
     def reset(self) -> None:
-        pass
+        """Nothing to forget."""
 
     def perceive(self, frame: Any, q: np.ndarray) -> OracleScene:
+        """Every object on the table (not in a bin, not held, not dropped) from the truth."""
         objects = []
         for k, (state, spec) in enumerate(
             zip(self.world.truth(), self.world.active_scenario.objects, strict=True)
@@ -77,6 +84,7 @@ class OraclePerception:
         return OracleScene(objects=objects)
 
     def verify(self, frame: Any, estimate: Any, bin_spec: Any, q: np.ndarray) -> OracleVerdict:
+        """In that bin, at rest (truth's bin needs rest) and undamaged."""
         state = self.world.truth()[estimate.track_id]
         ok = state.bin == bin_spec.name and not state.damaged
         return OracleVerdict(ok=ok, reason=f"in {state.bin}, damaged={state.damaged}")

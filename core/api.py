@@ -1,0 +1,480 @@
+"""The Python API of closed-loop runs: ``adaptarm.run(...)`` and the :class:`Session` under it.
+
+A run plays ``episodes`` episodes of a scenario with one controller and writes, into ``out``:
+
+* ``config.toml`` — the fully resolved configuration (scenario, supervisor, seed, controller);
+* ``events.jsonl`` — one line per phase transition, report, correction, fault and grading
+  result, with simulated time, flushed line by line;
+* ``metrics.json`` — the run's metrics, rewritten atomically after every episode (a run that
+  fails part-way still leaves the metrics of what it did);
+* ``report.html`` with PNG plots (per-phase success, per-episode outcome, reaction latencies,
+  grip forces against crush limits, joint-limit margins).
+
+Grading uses the simulator's ground truth (which bin holds which object, damage, drops); the
+robot's decisions never do.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+import time
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import tomli_w
+
+from adaptarm.errors import AdaptarmError, ConfigError
+from adaptarm.runlog import EventLog, atomic_write_json, atomic_write_text
+
+CONTROLLERS = ("mpc", "mpc+rl")
+
+
+@dataclass
+class PhaseCount:
+    """Attempts and successes of one phase over a run."""
+
+    attempts: int = 0
+    successes: int = 0
+
+    @property
+    def rate(self) -> float:
+        """Success rate (NaN before any attempt)."""
+        return self.successes / self.attempts if self.attempts else math.nan
+
+
+@dataclass
+class EpisodeRecord:
+    """Graded outcome of one episode (ground truth)."""
+
+    episode: int
+    seed: int
+    objects: int
+    delivered: int
+    correct_reports: int
+    wrong_reports: int
+    damaged: int
+    dropped: int
+    safety_violations: int
+    sim_time: float
+    wall_time: float
+    timed_out: bool
+    error: str | None = None
+
+
+@dataclass
+class RunResult:
+    """Everything a run measured (the fields of ``metrics.json``).
+
+    Attributes:
+        episodes: Episodes played.
+        success_rate: Objects handled correctly (delivered to the right bin, or reported with
+            the expected code) over all objects.
+        delivered_rate: Objects delivered to the right bin over all objects.
+        phases: Attempts and successes of grasp, transport and delivery.
+        infeasible: Every report: episode, object (ground-truth name of the nearest object),
+            code, message, and whether the code is the expected one.
+        damaged_objects: Objects crushed.
+        dropped_objects: Objects dropped.
+        safety_violations: Limit violations counted by the safety monitor.
+        safety_by_kind: The same, per kind.
+        reaction_latency_ms: p50 and p99 of change-to-corrected-command latency [ms].
+        real_time_factor: Simulated seconds per wall second.
+        wall_time_s: Wall time [s].
+        mpc_solve_ms: p50 and p99 of the MPC solve time [ms].
+        episodes_detail: One :class:`EpisodeRecord` per episode.
+        out: The output folder, if any.
+    """
+
+    episodes: int = 0
+    success_rate: float = math.nan
+    delivered_rate: float = math.nan
+    phases: dict[str, PhaseCount] = field(
+        default_factory=lambda: {p: PhaseCount() for p in ("grasp", "transport", "delivery")}
+    )
+    infeasible: list[dict[str, Any]] = field(default_factory=list)
+    damaged_objects: int = 0
+    dropped_objects: int = 0
+    safety_violations: int = 0
+    safety_by_kind: dict[str, int] = field(default_factory=dict)
+    reaction_latency_ms: dict[str, float] = field(
+        default_factory=lambda: {"p50": math.nan, "p99": math.nan}
+    )
+    real_time_factor: float = math.nan
+    wall_time_s: float = 0.0
+    mpc_solve_ms: dict[str, float] = field(
+        default_factory=lambda: {"p50": math.nan, "p99": math.nan}
+    )
+    episodes_detail: list[EpisodeRecord] = field(default_factory=list)
+    out: Path | None = None
+
+    def to_dict(self) -> dict[str, Any]:
+        """The metrics as a JSON-ready mapping (the ``metrics.json`` schema)."""
+        return {
+            "episodes": self.episodes,
+            "success_rate": self.success_rate,
+            "delivered_rate": self.delivered_rate,
+            "phases": {
+                k: {"attempts": v.attempts, "successes": v.successes, "rate": v.rate}
+                for k, v in self.phases.items()
+            },
+            "infeasible": self.infeasible,
+            "damaged_objects": self.damaged_objects,
+            "dropped_objects": self.dropped_objects,
+            "safety_violations": self.safety_violations,
+            "safety_by_kind": self.safety_by_kind,
+            "reaction_latency_ms": self.reaction_latency_ms,
+            "real_time_factor": self.real_time_factor,
+            "wall_time_s": self.wall_time_s,
+            "mpc_solve_ms": self.mpc_solve_ms,
+            "episodes_detail": [dataclasses.asdict(e) for e in self.episodes_detail],
+        }
+
+
+def _percentiles(values: list[float], scale: float = 1.0) -> dict[str, float]:
+    if not values:
+        return {"p50": math.nan, "p99": math.nan}
+    arr = np.asarray(values) * scale
+    return {"p50": float(np.percentile(arr, 50)), "p99": float(np.percentile(arr, 99))}
+
+
+class Session:
+    """A multi-episode closed-loop run of one scenario (what :func:`run` drives).
+
+    Args:
+        scenario: Built-in name, a path to a TOML file, or a :class:`Scenario`.
+        seed: Seed of episode ``k`` is ``seed + k``.
+        controller: ``"mpc"`` or ``"mpc+rl"``.
+        out: Output folder (None: nothing written).
+        perception_factory: Builds the perception for a world; default: the camera pipeline
+            of :mod:`adaptarm.perception`. (Tests pass a ground-truth oracle to test the
+            controller alone.)
+        supervisor_config: Overrides of :class:`~adaptarm.controller.supervisor.SupervisorConfig`.
+        video: Path of an mp4 of the overhead camera, or None.
+        viewer: Open MuJoCo's passive viewer when a display exists.
+    """
+
+    def __init__(
+        self,
+        scenario: Any = "default",
+        *,
+        seed: int = 0,
+        controller: str = "mpc",
+        out: str | Path | None = None,
+        perception_factory: Callable[[Any], Any] | None = None,
+        supervisor_config: Any = None,
+        video: str | Path | None = None,
+        viewer: bool = False,
+    ) -> None:
+        from adaptarm.controller.supervisor import Supervisor, SupervisorConfig
+        from adaptarm.sim.scenario import Scenario, load_scenario
+        from adaptarm.sim.world import World
+
+        if controller not in CONTROLLERS:
+            raise ConfigError(
+                f"unknown controller {controller!r}",
+                field="controller",
+                value=controller,
+                allowed=" or ".join(CONTROLLERS),
+            )
+        if not (isinstance(seed, int) and not isinstance(seed, bool) and 0 <= seed < 2**31):
+            raise ConfigError(
+                "seed must be an integer", field="seed", value=seed, allowed="0…2³¹−1"
+            )
+        self.scenario = scenario if isinstance(scenario, Scenario) else load_scenario(scenario)
+        self.seed = seed
+        self.controller = controller
+        self.out = None if out is None else Path(out)
+        self.world = World(self.scenario, seed=seed)
+        if perception_factory is None:
+            perception_factory = _default_perception
+        self.perception = perception_factory(self.world)
+        self.supervisor_config = supervisor_config or SupervisorConfig()
+        self.events: EventLog | None = None
+        if self.out is not None:
+            self.out.mkdir(parents=True, exist_ok=True)
+            self.events = EventLog(self.out / "events.jsonl")
+        self.supervisor = Supervisor(
+            self.scenario,
+            self.perception,
+            config=self.supervisor_config,
+            physics_dt=self.world.timestep,
+            on_event=self._log,
+        )
+        self.residual = None
+        if controller == "mpc+rl":
+            from adaptarm.policies.residual import load_default_policy
+
+            self.residual = load_default_policy()
+        self.video = None if video is None else Path(video)
+        self.viewer = viewer
+        self.result = RunResult(out=self.out)
+        self._latencies: list[float] = []
+        self._grips: list[tuple[float, float]] = []
+        self._margins: list[np.ndarray] = []
+        self._solve_times: list[float] = []
+
+    def _log(self, event: dict[str, Any]) -> None:
+        if self.events is not None:
+            self.events.write(event)
+
+    def write_config(self) -> None:
+        """Write ``config.toml``: the resolved scenario and every setting of the run."""
+        if self.out is None:
+            return
+        from adaptarm.sim.scenario import dump_scenario
+
+        run = {
+            "seed": self.seed,
+            "controller": self.controller,
+            "supervisor": {
+                k: v for k, v in dataclasses.asdict(self.supervisor_config).items() if v is not None
+            },
+        }
+        text = "# adaptarm run configuration (fully resolved)\n"
+        text += tomli_w.dumps({"run": run}) + "\n# --- scenario ---\n"
+        text += dump_scenario(self.scenario)
+        atomic_write_text(self.out / "config.toml", text)
+
+    def run_episode(self, k: int) -> EpisodeRecord:
+        """Play and grade episode ``k`` (seed ``seed + k``)."""
+        from adaptarm.controller.supervisor import Phase
+
+        world, sup = self.world, self.supervisor
+        seed = self.seed + k
+        world.reset(seed=seed, episode=k)
+        before = {p: (sup.stats[p].attempts, sup.stats[p].successes) for p in Phase}
+        wall0 = time.perf_counter()
+        t0 = world.time
+        error = None
+        outcome = None
+        io = _Recorder(world, self.video, k) if self.video is not None else world
+        gen = sup.episode(io, k)
+        try:
+            action = None
+            while True:
+                point = gen.send(action)
+                action = self.residual.act(point) if self.residual is not None else None
+        except StopIteration as stop:
+            outcome = stop.value
+        except AdaptarmError as err:
+            error = f"{type(err).__name__}: {err}"
+            self._log({"t": world.time, "episode": k, "event": "episode_error", "error": error})
+        finally:
+            if isinstance(io, _Recorder):
+                io.close()
+        wall = time.perf_counter() - wall0
+        record = self._grade(k, seed, outcome, error, world.time - t0, wall)
+        for phase, key in (
+            (Phase.GRASP, "grasp"),
+            (Phase.TRANSPORT, "transport"),
+            (Phase.DELIVERY, "delivery"),
+        ):
+            count = self.result.phases[key]
+            count.attempts += sup.stats[phase].attempts - before[phase][0]
+            count.successes += sup.stats[phase].successes - before[phase][1]
+        if outcome is not None:
+            self._latencies += outcome.reaction_latencies
+            self._grips += outcome.grip_forces
+        self._solve_times += sup.arm.counters.solve_times
+        report = sup.safety.report
+        for kind, n in report.counts.items():
+            self.result.safety_by_kind[kind] = self.result.safety_by_kind.get(kind, 0) + n
+        self._log({"t": world.time, "episode": k, "event": "graded", **dataclasses.asdict(record)})
+        return record
+
+    def _grade(
+        self, k: int, seed: int, outcome: Any, error: str | None, sim_time: float, wall: float
+    ) -> EpisodeRecord:
+        world = self.world
+        truth = world.truth()
+        objects = world.active_scenario.objects
+        delivered = sum(
+            1
+            for st, spec in zip(truth, objects, strict=True)
+            if st.bin is not None
+            and spec.material in self.scenario_bin(st.bin).accepts
+            and not st.damaged
+        )
+        correct = wrong = 0
+        reports = outcome.reports if outcome is not None else []
+        for r in reports:
+            name, expected = self._nearest_truth(r.position, truth, objects)
+            ok = expected is not None and expected == r.code
+            correct += int(ok)
+            wrong += int(not ok)
+            self.result.infeasible.append(
+                {
+                    "episode": k,
+                    "object": name,
+                    "code": r.code,
+                    "message": r.message,
+                    "expected": expected,
+                    "correct": ok,
+                }
+            )
+        violations = int(self.supervisor.safety.report.total)
+        return EpisodeRecord(
+            episode=k,
+            seed=seed,
+            objects=len(objects),
+            delivered=delivered,
+            correct_reports=correct,
+            wrong_reports=wrong,
+            damaged=sum(st.damaged for st in truth),
+            dropped=sum(st.dropped for st in truth),
+            safety_violations=violations,
+            sim_time=sim_time,
+            wall_time=wall,
+            timed_out=bool(outcome.timed_out) if outcome is not None else False,
+            error=error,
+        )
+
+    def scenario_bin(self, name: str) -> Any:
+        """The bin called ``name``."""
+        return next(b for b in self.scenario.bins if b.name == name)
+
+    @staticmethod
+    def _nearest_truth(position: Any, truth: list[Any], objects: Any) -> tuple[str, str | None]:
+        if position is None or not np.any(position):
+            return "scene", None
+        p = np.asarray(position, dtype=np.float64)
+        d = [float(np.linalg.norm(st.position[:2] - p[:2])) for st in truth]
+        i = int(np.argmin(d))
+        return truth[i].name, objects[i].expected
+
+    def finish(self) -> RunResult:
+        """Aggregate the episodes into the run's metrics."""
+        r = self.result
+        eps = r.episodes_detail
+        r.episodes = len(eps)
+        total = sum(e.objects for e in eps)
+        if total:
+            r.delivered_rate = sum(e.delivered for e in eps) / total
+            r.success_rate = sum(e.delivered + e.correct_reports for e in eps) / total
+        r.damaged_objects = sum(e.damaged for e in eps)
+        r.dropped_objects = sum(e.dropped for e in eps)
+        r.safety_violations = sum(e.safety_violations for e in eps)
+        r.reaction_latency_ms = _percentiles(self._latencies, 1e3)
+        r.mpc_solve_ms = _percentiles(self._solve_times, 1e3)
+        sim = sum(e.sim_time for e in eps)
+        r.wall_time_s = sum(e.wall_time for e in eps)
+        r.real_time_factor = sim / r.wall_time_s if r.wall_time_s > 0 else math.nan
+        return r
+
+    def write_metrics(self) -> None:
+        """Write ``metrics.json`` atomically (after every episode, and at the end)."""
+        if self.out is not None:
+            atomic_write_json(self.out / "metrics.json", self.finish().to_dict())
+
+    def close(self) -> None:
+        """Release the renderers and close the event log."""
+        self.world.close()
+        if self.events is not None:
+            self.events.close()
+
+
+class _Recorder:
+    """A :class:`World` wrapper that writes an overhead-camera video while the episode runs."""
+
+    FPS = 10
+
+    def __init__(self, world: Any, path: Path, episode: int) -> None:
+        import cv2
+
+        self.world = world
+        stem = path.with_suffix("")
+        self.path = path if episode == 0 else stem.with_name(f"{stem.name}_{episode}.mp4")
+        self.path.parent.mkdir(parents=True, exist_ok=True)
+        self._writer = cv2.VideoWriter(
+            str(self.path), cv2.VideoWriter.fourcc(*"mp4v"), self.FPS, (640, 480)
+        )
+        self._next = world.time
+
+    def __getattr__(self, name: str) -> Any:
+        return getattr(self.world, name)
+
+    def step(self, tau: Any, gripper: Any = None, n: int = 1) -> None:
+        import cv2
+
+        self.world.step(tau, gripper, n)
+        if self.world.time >= self._next:
+            self._next += 1.0 / self.FPS
+            frame = self.world.render("overhead", 640, 480)
+            self._writer.write(cv2.cvtColor(frame.rgb, cv2.COLOR_RGB2BGR))
+
+    def close(self) -> None:
+        self._writer.release()
+
+
+def _default_perception(world: Any) -> Any:
+    from adaptarm.perception import Perception
+
+    return Perception(world.scenario)
+
+
+def run(
+    scenario: Any = "default",
+    *,
+    episodes: int = 1,
+    seed: int = 0,
+    controller: str = "mpc",
+    out: str | Path | None = None,
+    video: str | Path | None = None,
+    viewer: bool = False,
+    progress: Callable[[int, EpisodeRecord], None] | None = None,
+    perception_factory: Callable[[Any], Any] | None = None,
+) -> RunResult:
+    """Play ``episodes`` closed-loop episodes of ``scenario`` and return their metrics.
+
+    Args:
+        scenario: Built-in name (``adaptarm scenarios`` lists them), a TOML path or a
+            :class:`~adaptarm.sim.scenario.Scenario`.
+        episodes: Number of episodes (≥ 1).
+        seed: Seed of the first episode; episode k uses ``seed + k``.
+        controller: ``"mpc"`` (the model-based stack) or ``"mpc+rl"`` (with the residual policy).
+        out: Folder for ``config.toml``, ``events.jsonl``, ``metrics.json`` and ``report.html``.
+        video: Write an mp4 of the overhead camera here.
+        viewer: Open MuJoCo's passive viewer (needs a display).
+        progress: Called after each episode with its index and record.
+        perception_factory: Replace the camera perception (testing the controller alone).
+
+    Returns:
+        The run's :class:`RunResult`; the same numbers are in ``out/metrics.json``.
+
+    Raises:
+        ConfigError: For a bad argument (named in the message).
+    """
+    if not (isinstance(episodes, int) and not isinstance(episodes, bool) and episodes >= 1):
+        raise ConfigError(
+            "must be a whole number ≥ 1", field="episodes", value=episodes, allowed="≥ 1"
+        )
+    session = Session(
+        scenario,
+        seed=seed,
+        controller=controller,
+        out=out,
+        perception_factory=perception_factory,
+        video=video,
+        viewer=viewer,
+    )
+    try:
+        session.write_config()
+        for k in range(episodes):
+            record = session.run_episode(k)
+            session.result.episodes_detail.append(record)
+            session.write_metrics()
+            if progress is not None:
+                progress(k, record)
+    finally:
+        result = session.finish()
+        session.write_metrics()
+        if session.out is not None:
+            from adaptarm.report import write_report
+
+            write_report(session.out, result, session)
+        session.close()
+    return result
