@@ -238,7 +238,7 @@ class SupervisorConfig:
     """
 
     decision_period: float = 0.04  # [s]
-    perception_period: float = 0.1  # [s]
+    perception_period: float = 0.05  # [s]
     perception_delay: float = 0.03  # [s]
     camera_width: int = 640
     camera_height: int = 480
@@ -406,6 +406,15 @@ class _Stop(Exception):
     """The episode's time is up."""
 
 
+def neighbour_radius(est: Any) -> float:
+    """Radius [m] of the circle around an object's footprint."""
+    if est.shape == Shape.BOX:
+        return 0.5 * math.hypot(est.size[0], est.size[1])
+    if est.shape == Shape.CYLINDER and est.lying:
+        return 0.5 * math.hypot(est.size[1], 2 * est.size[0])
+    return float(est.size[0])
+
+
 def neighbours_of(objects: list[Any], target: Any) -> list[Neighbour]:
     """The perceived objects other than ``target`` as cylinders around their footprints."""
     out = []
@@ -413,14 +422,10 @@ def neighbours_of(objects: list[Any], target: Any) -> list[Neighbour]:
         if other is target or other.track_id == target.track_id:
             continue
         height = object_height(other.shape, other.size, other.lying)
-        if other.shape == Shape.BOX:
-            radius = 0.5 * math.hypot(other.size[0], other.size[1])
-        elif other.shape == Shape.CYLINDER and other.lying:
-            radius = 0.5 * math.hypot(other.size[1], 2 * other.size[0])
-        else:
-            radius = other.size[0]
         p = np.asarray(other.position, dtype=np.float64)
-        out.append(Neighbour(position=p, radius=float(radius), top=float(p[2] + 0.5 * height)))
+        out.append(
+            Neighbour(position=p, radius=neighbour_radius(other), top=float(p[2] + 0.5 * height))
+        )
     return out
 
 
@@ -511,9 +516,9 @@ class Supervisor:
 
     def _record(self, phase: Phase, success: bool) -> None:
         stats = self.stats[phase]
-        before = stats.rolling_rate
+        was = self.reanalysing(phase)
         stats.record(success, self.config.success_window)
-        if self.reanalysing(phase) and before > self.config.reanalysis_threshold:
+        if self.reanalysing(phase) and not was:
             self._event(
                 "reanalysis",
                 phase=phase.value,
@@ -521,6 +526,11 @@ class Supervisor:
                 window=len(stats.window),
                 action="re-perceive with the wrist camera, alternative grasp first, half speed",
             )
+
+    @property
+    def target(self) -> Any:
+        """The estimate of the object being handled now (None between objects)."""
+        return self._target
 
     def reanalysing(self, phase: Phase) -> bool:
         """Whether the seed's rule puts ``phase`` into re-analysis mode now.
@@ -695,11 +705,11 @@ class Supervisor:
         try:
             grasp = self._plan_grasp(est, q_now)
         except InfeasibleTask as err:
-            return err.code, f"{label}: {err}"
+            return err.code, str(err)  # the message names the object already
         try:
             self._grip_force(est, grasp)
         except GripInfeasible as err:
-            return err.code, f"{label}: {err}"
+            return err.code, str(err)
         try:
             self._ik(grasp.T_pregrasp, q_now)
             self._ik(grasp.T_grasp, q_now)
@@ -969,7 +979,7 @@ class Supervisor:
         self._set_grip(GripperCommand(width=grasp.opening, force=open_force, speed=0.1))
         # Approach the pre-grasp: the planner's path to its IK configuration, then the MPC.
         q_pre = self._ik(grasp.T_pregrasp, s.q)
-        yield from self._joint_move(q_pre)
+        est = yield from self._approach(est, q_pre, alternative)
         # Track the object while settling over it; correct the target when it moves.
         est = yield from self._track_over(est, grasp, alternative)
         if est is None:
@@ -981,6 +991,7 @@ class Supervisor:
         refined = self._nearest(scene, est, 0.04) if scene.ok else None
         if refined is not None:
             est = refined
+            self._target = est
             grasp = self._plan_grasp(est, io.sensors().q, alternative)
             yield from self._move_tcp(PoseTarget.from_matrix(grasp.T_pregrasp), 1.0)
         yield from self._line(grasp.T_grasp, self.config.descent_speed)
@@ -1048,6 +1059,40 @@ class Supervisor:
                 best, dist = other, d
         return best
 
+    def _approach(self, est: Any, q_pre: FloatArray, alternative: bool) -> Step[Any]:
+        """Follow the path to the pre-grasp while the overhead camera watches the object.
+
+        When the object moves by more than ``moved_threshold``, the path is abandoned and the MPC
+        takes over toward the new pre-grasp at once (the first corrected command).
+        """
+        io = self._io
+        assert io is not None
+        s = io.sensors()
+        self.checker.set_finger_width(min(max(s.gripper_width, 0.0), self.limits.gripper_width_max))
+        plan = self.planner.plan(s.q, q_pre)
+        path = self.planner.time_plan(plan, speed=self.config.transport_speed * self._speed())
+        self.arm.follow(path, io.time)
+        period = max(self.config.perception_period - self.config.perception_delay, 0.0)
+        while self.arm.mode == "path":
+            yield from self._advance(period, lambda: self.arm.mode != "path")
+            if self.arm.mode != "path":
+                break
+            _, scene = yield from self._perceive()
+            seen = self._nearest(scene, est, 0.15) if scene.ok else None
+            if seen is None:
+                continue
+            moved = float(
+                np.linalg.norm(np.asarray(seen.position)[:2] - np.asarray(est.position)[:2])
+            )
+            if moved > self.config.moved_threshold:
+                est = seen
+                self._target = est
+                grasp = self._plan_grasp(est, io.sensors().q, alternative)
+                self.arm.set_target(PoseTarget.from_matrix(grasp.T_pregrasp))
+                self._event("target_moved", moved=moved, stage="approach")
+                break
+        return est
+
     def _track_over(self, est: Any, grasp: Grasp, alternative: bool) -> Step[Any]:
         """Settle over the object while re-perceiving; follow it if it moves."""
         io = self._io
@@ -1063,10 +1108,10 @@ class Supervisor:
             if scene.ok:
                 seen = self._nearest(scene, est, 0.15)
                 if seen is not None:
-                    moved = float(
-                        np.linalg.norm(np.asarray(seen.position)[:2] - np.asarray(est.position)[:2])
-                    )
+                    shift = np.asarray(seen.position)[:2] - np.asarray(est.position)[:2]
+                    moved = float(np.linalg.norm(shift))
                     est = seen
+                    self._target = est
                     if moved > self.config.moved_threshold:
                         grasp = self._plan_grasp(est, io.sensors().q, alternative)
                         self.arm.set_target(PoseTarget.from_matrix(grasp.T_pregrasp))
@@ -1089,24 +1134,31 @@ class Supervisor:
 
     # ------------------------------------------------------------------ phase 3
     def _place_pose(self, est: Any, bin_spec: BinSpec) -> FloatArray:
-        s = self._io.sensors() if self._io else None
-        assert s is not None
+        """Where to release the object in its bin: TCP pose (4×4) [m].
+
+        The hand keeps its orientation. Its fingers span the closing axis, so objects are
+        lined up across it: the first one toward one wall, the second toward the other, then
+        the middle. The object's bottom is ``place_clearance`` above the bin floor.
+        """
+        io = self._io
+        assert io is not None
+        s = io.sensors()
         R = self.arm.mpc.tcp_pose(s.q, s.gripper_width).rotation
         slot = self._slot[bin_spec.name]
         self._slot[bin_spec.name] += 1
-        inner = 0.5 * np.array(bin_spec.size[:2]) - bin_spec.wall
-        offsets = [(0.0, 0.0), (0.4, 0.4), (-0.4, -0.4), (0.4, -0.4), (-0.4, 0.4)]
-        dx, dy = offsets[slot % len(offsets)]
+        inner = 0.5 * min(bin_spec.size[0], bin_spec.size[1]) - bin_spec.wall
+        radius = neighbour_radius(est)
+        reach = max(inner - radius - 0.005, 0.0)
+        offset = (reach, -reach, 0.0)[slot % 3]
+        x_axis = np.array([R[0, 0], R[1, 0], 0.0])
+        x_axis /= max(float(np.linalg.norm(x_axis)), 1e-9)
         # height of the TCP above the object's bottom (the object hangs below the TCP)
         height = object_height(est.shape, est.size, est.lying)
         tcp_above_bottom = min(0.5 * height, height - 0.3 * 0.00925)
         T = np.eye(4)
         T[:3, :3] = R
-        T[:3, 3] = (
-            bin_spec.position[0] + dx * inner[0],
-            bin_spec.position[1] + dy * inner[1],
-            bin_spec.wall + self.config.place_clearance + tcp_above_bottom,
-        )
+        T[:2, 3] = np.asarray(bin_spec.position) + offset * x_axis[:2]
+        T[2, 3] = bin_spec.wall + self.config.place_clearance + tcp_above_bottom
         return T
 
     def _transport(self, est: Any, grasp: Grasp, bin_spec: BinSpec) -> Step[bool]:
@@ -1143,9 +1195,11 @@ class Supervisor:
         io = self._io
         assert io is not None
         yield from self._line(self._last_place, self.config.lift_speed, tolerance=0.004)
-        self._set_grip(GripperCommand(width=self.limits.gripper_width_max, force=20.0, speed=0.1))
+        # Open only a centimetre wider than the object: the bin's walls are close.
+        width = min(io.sensors().gripper_width + 0.01, self.limits.gripper_width_max)
+        self._set_grip(GripperCommand(width=width, force=20.0, speed=0.1))
         self._held_crush = math.inf
-        yield from self._advance(0.5, lambda: io.sensors().gripper_width > 0.075)
+        yield from self._advance(0.5, lambda: io.sensors().gripper_width > width - 0.002)
         yield from self._retreat_open()
 
     def _retreat_open(self) -> Step[None]:

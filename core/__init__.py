@@ -36,6 +36,7 @@ def __getattr__(name: str) -> object:
         return getattr(api, name)
     raise AttributeError(f"module 'adaptarm' has no attribute {name!r}")
 
+
 __all__ = [
     "AdaptarmError",
     "ConfigError",

@@ -31,6 +31,18 @@ from adaptarm.errors import AdaptarmError, ConfigError
 from adaptarm.runlog import EventLog, atomic_write_json, atomic_write_text
 
 CONTROLLERS = ("mpc", "mpc+rl")
+#: The files a run writes into its folder.
+RUN_FILES = (
+    "config.toml",
+    "events.jsonl",
+    "metrics.json",
+    "report.html",
+    "phases.png",
+    "episodes.png",
+    "latency.png",
+    "grip.png",
+    "margins.png",
+)
 
 
 @dataclass
@@ -81,7 +93,11 @@ class RunResult:
         dropped_objects: Objects dropped.
         safety_violations: Limit violations counted by the safety monitor.
         safety_by_kind: The same, per kind.
-        reaction_latency_ms: p50 and p99 of change-to-corrected-command latency [ms].
+        reaction_latency_ms: p50 and p99 of change-to-corrected-command latency [ms], graded
+            from ground truth (see :class:`_Recorder`).
+        reactions: Corrections graded.
+        missed_changes: Changes of the handled object's position (beyond the supervisor's
+            threshold) that were never followed by a corrected command.
         real_time_factor: Simulated seconds per wall second.
         wall_time_s: Wall time [s].
         mpc_solve_ms: p50 and p99 of the MPC solve time [ms].
@@ -103,6 +119,8 @@ class RunResult:
     reaction_latency_ms: dict[str, float] = field(
         default_factory=lambda: {"p50": math.nan, "p99": math.nan}
     )
+    reactions: int = 0
+    missed_changes: int = 0
     real_time_factor: float = math.nan
     wall_time_s: float = 0.0
     mpc_solve_ms: dict[str, float] = field(
@@ -127,6 +145,8 @@ class RunResult:
             "safety_violations": self.safety_violations,
             "safety_by_kind": self.safety_by_kind,
             "reaction_latency_ms": self.reaction_latency_ms,
+            "reactions": self.reactions,
+            "missed_changes": self.missed_changes,
             "real_time_factor": self.real_time_factor,
             "wall_time_s": self.wall_time_s,
             "mpc_solve_ms": self.mpc_solve_ms,
@@ -196,6 +216,9 @@ class Session:
         self.events: EventLog | None = None
         if self.out is not None:
             self.out.mkdir(parents=True, exist_ok=True)
+            # A new run replaces an earlier run's files in the same folder.
+            for name in RUN_FILES:
+                (self.out / name).unlink(missing_ok=True)
             self.events = EventLog(self.out / "events.jsonl")
         self.supervisor = Supervisor(
             self.scenario,
@@ -206,18 +229,32 @@ class Session:
         )
         self.residual = None
         if controller == "mpc+rl":
-            from adaptarm.policies.residual import load_default_policy
-
+            try:
+                from adaptarm.policies.residual import load_default_policy
+            except ImportError as err:
+                raise ConfigError(
+                    "the mpc+rl controller needs the trained residual policy, which this "
+                    "version does not ship yet",
+                    field="controller",
+                    value=controller,
+                    allowed="mpc",
+                ) from err
             self.residual = load_default_policy()
         self.video = None if video is None else Path(video)
-        self.viewer = viewer
+        self._viewer = open_viewer(self.world) if viewer else None
         self.result = RunResult(out=self.out)
         self._latencies: list[float] = []
         self._grips: list[tuple[float, float]] = []
         self._margins: list[np.ndarray] = []
         self._solve_times: list[float] = []
+        self._io: _Recorder | None = None
 
     def _log(self, event: dict[str, Any]) -> None:
+        if event.get("event") == "target_moved" and self._io is not None:
+            latency = self._io.corrected(float(event["t"]))
+            if latency is not None:
+                self._latencies.append(latency)
+                event = {**event, "reaction_latency_graded": latency}
         if self.events is not None:
             self.events.write(event)
 
@@ -251,7 +288,8 @@ class Session:
         t0 = world.time
         error = None
         outcome = None
-        io = _Recorder(world, self.video, k) if self.video is not None else world
+        io = _Recorder(world, sup, self.video, k, self._viewer)
+        self._io = io
         gen = sup.episode(io, k)
         try:
             action = None
@@ -264,9 +302,12 @@ class Session:
             error = f"{type(err).__name__}: {err}"
             self._log({"t": world.time, "episode": k, "event": "episode_error", "error": error})
         finally:
-            if isinstance(io, _Recorder):
-                io.close()
+            io.close()
+            self._io = None
+        self.result.missed_changes += io.missed_changes
         wall = time.perf_counter() - wall0
+        for event in world.counters.events:  # the world's own events: pushes, crushes, drops
+            self._log({"episode": k, "source": "world", **event})
         record = self._grade(k, seed, outcome, error, world.time - t0, wall)
         for phase, key in (
             (Phase.GRASP, "grasp"),
@@ -277,7 +318,6 @@ class Session:
             count.attempts += sup.stats[phase].attempts - before[phase][0]
             count.successes += sup.stats[phase].successes - before[phase][1]
         if outcome is not None:
-            self._latencies += outcome.reaction_latencies
             self._grips += outcome.grip_forces
         self._solve_times += sup.arm.counters.solve_times
         report = sup.safety.report
@@ -359,6 +399,7 @@ class Session:
         r.dropped_objects = sum(e.dropped for e in eps)
         r.safety_violations = sum(e.safety_violations for e in eps)
         r.reaction_latency_ms = _percentiles(self._latencies, 1e3)
+        r.reactions = len(self._latencies)
         r.mpc_solve_ms = _percentiles(self._solve_times, 1e3)
         sim = sum(e.sim_time for e in eps)
         r.wall_time_s = sum(e.wall_time for e in eps)
@@ -371,43 +412,119 @@ class Session:
             atomic_write_json(self.out / "metrics.json", self.finish().to_dict())
 
     def close(self) -> None:
-        """Release the renderers and close the event log."""
+        """Release the renderers and the viewer, and close the event log."""
+        if self._viewer is not None:
+            self._viewer.close()
         self.world.close()
         if self.events is not None:
             self.events.close()
 
 
 class _Recorder:
-    """A :class:`World` wrapper that writes an overhead-camera video while the episode runs."""
+    """A :class:`World` wrapper for the run: video, viewer, and the grader's change watch.
+
+    The change watch is ground truth, for grading only: every physics step it compares the true
+    position of the object the supervisor is handling with the estimate the supervisor acts on;
+    the first step at which they differ by more than the supervisor's ``moved_threshold`` is the
+    moment a correction became necessary. The supervisor's next ``target_moved`` event closes
+    it: the difference is the reaction latency.
+    """
 
     FPS = 10
 
-    def __init__(self, world: Any, path: Path, episode: int) -> None:
-        import cv2
-
+    def __init__(
+        self, world: Any, supervisor: Any, path: Path | None, episode: int, viewer: Any = None
+    ) -> None:
         self.world = world
-        stem = path.with_suffix("")
-        self.path = path if episode == 0 else stem.with_name(f"{stem.name}_{episode}.mp4")
-        self.path.parent.mkdir(parents=True, exist_ok=True)
-        self._writer = cv2.VideoWriter(
-            str(self.path), cv2.VideoWriter.fourcc(*"mp4v"), self.FPS, (640, 480)
-        )
+        self.supervisor = supervisor
+        self.viewer = viewer
+        self._writer = None
+        if path is not None:
+            import cv2
+
+            stem = path.with_suffix("")
+            self.path = path if episode == 0 else stem.with_name(f"{stem.name}_{episode}.mp4")
+            self.path.parent.mkdir(parents=True, exist_ok=True)
+            self._writer = cv2.VideoWriter(
+                str(self.path), cv2.VideoWriter.fourcc(*"mp4v"), self.FPS, (640, 480)
+            )
         self._next = world.time
+        self._threshold = supervisor.config.moved_threshold
+        self._watched: Any = None
+        self._body = -1
+        self.change_time: float | None = None
+        self.missed_changes = 0
 
     def __getattr__(self, name: str) -> Any:
         return getattr(self.world, name)
 
-    def step(self, tau: Any, gripper: Any = None, n: int = 1) -> None:
-        import cv2
+    def _watch(self) -> None:
+        target = self.supervisor.target
+        if target is not self._watched:
+            if self.change_time is not None:
+                self.missed_changes += 1  # the belief changed without a correction event
+            self._watched = target
+            self.change_time = None
+            self._body = -1
+            if target is not None:
+                p = np.asarray(target.position)
+                truth = self.world.truth()
+                k = int(np.argmin([np.linalg.norm(st.position[:2] - p[:2]) for st in truth]))
+                self._body = self.world.index.object_bodies[k]
+        if self._body >= 0 and self.change_time is None:
+            true_p = self.world.data.xpos[self._body]
+            belief = np.asarray(self._watched.position)
+            if np.linalg.norm(true_p[:2] - belief[:2]) > self._threshold:
+                self.change_time = self.world.time
 
+    def corrected(self, t: float) -> float | None:
+        """The supervisor corrected its target at ``t``: the latency [s], if a change was due."""
+        if self.change_time is None:
+            return None
+        latency = t - self.change_time
+        self.change_time = None
+        self._watched = self.supervisor.target
+        return latency
+
+    def step(self, tau: Any, gripper: Any = None, n: int = 1) -> None:
+        """Step the world; every 1/FPS s of simulated time add a video frame / sync the viewer."""
         self.world.step(tau, gripper, n)
-        if self.world.time >= self._next:
-            self._next += 1.0 / self.FPS
+        self._watch()
+        if self.world.time < self._next:
+            return
+        self._next += 1.0 / self.FPS
+        if self._writer is not None:
+            import cv2
+
             frame = self.world.render("overhead", 640, 480)
             self._writer.write(cv2.cvtColor(frame.rgb, cv2.COLOR_RGB2BGR))
+        if self.viewer is not None and self.viewer.is_running():
+            self.viewer.sync()
 
     def close(self) -> None:
-        self._writer.release()
+        """Finish the video file."""
+        if self._writer is not None:
+            self._writer.release()
+
+
+def open_viewer(world: Any) -> Any:
+    """MuJoCo's passive viewer on ``world``, or None (with the reason on stderr) without one."""
+    import os
+    import sys
+
+    if not os.environ.get("DISPLAY") and not os.environ.get("WAYLAND_DISPLAY"):
+        print(
+            "adaptarm: --viewer needs a display (DISPLAY is not set); running headless",
+            file=sys.stderr,
+        )
+        return None
+    try:
+        import mujoco.viewer
+
+        return mujoco.viewer.launch_passive(world.model, world.data)
+    except Exception as err:  # GLFW and display errors come as several types
+        print(f"adaptarm: the viewer could not open ({err}); running headless", file=sys.stderr)
+        return None
 
 
 def _default_perception(world: Any) -> Any:

@@ -16,6 +16,16 @@ from adaptarm.errors import AdaptarmError, ConfigError
 EXIT_USER_ERROR = 2
 
 
+def _positive_int(text: str) -> int:
+    try:
+        value = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"{text!r} is not a whole number") from None
+    if value < 1:
+        raise argparse.ArgumentTypeError(f"{value} is not ≥ 1")
+    return value
+
+
 class _Parser(argparse.ArgumentParser):
     """An argument parser whose errors are one line and exit 2."""
 
@@ -54,12 +64,76 @@ def _cmd_demo(args: argparse.Namespace) -> int:
     return 0
 
 
+def _cmd_run(args: argparse.Namespace) -> int:
+    from tqdm import tqdm
+
+    from adaptarm.api import run
+
+    out = Path(args.out)
+    bar = tqdm(total=args.episodes, unit="episode", desc=f"{args.scenario} ({args.controller})")
+
+    def progress(k: int, record: object) -> None:
+        bar.update(1)
+        bar.set_postfix(
+            delivered=f"{getattr(record, 'delivered', 0)}/{getattr(record, 'objects', 0)}"
+        )
+
+    try:
+        result = run(
+            args.scenario,
+            episodes=args.episodes,
+            seed=args.seed,
+            controller=args.controller,
+            out=out,
+            video=args.video,
+            viewer=args.viewer,
+            progress=progress,
+        )
+    finally:
+        bar.close()
+    m = result.to_dict()
+    rows = [
+        ("episodes", m["episodes"]),
+        ("success rate", f"{m['success_rate']:.3f}"),
+        ("delivered to the right bin", f"{m['delivered_rate']:.3f}"),
+        *(
+            (f"{name} success", f"{p['successes']}/{p['attempts']}")
+            for name, p in m["phases"].items()
+        ),
+        (
+            "reports (correct/all)",
+            f"{sum(r['correct'] for r in m['infeasible'])}/{len(m['infeasible'])}",
+        ),
+        ("damaged / dropped", f"{m['damaged_objects']} / {m['dropped_objects']}"),
+        ("safety violations", m["safety_violations"]),
+        (
+            "reaction latency p50 / p99 [ms]",
+            f"{m['reaction_latency_ms']['p50']:.0f} / {m['reaction_latency_ms']['p99']:.0f}",
+        ),
+        ("real-time factor", f"{m['real_time_factor']:.2f}"),
+    ]
+    width = max(len(k) for k, _ in rows)
+    for key, value in rows:
+        print(f"  {key:<{width}}  {value}")
+    print(f"report: {out / 'report.html'}")
+    return 0
+
+
 def build_parser() -> argparse.ArgumentParser:
     """The parser of every sub-command (also used to document the CLI)."""
     parser = _Parser(prog="adaptarm", description="A simulated autonomous, adaptive robot arm.")
     sub = parser.add_subparsers(dest="command", required=True, parser_class=_Parser)
     p = sub.add_parser("scenarios", help="list the built-in scenarios")
     p.set_defaults(func=_cmd_scenarios)
+    p = sub.add_parser("run", help="closed-loop episodes of a scenario; writes a report")
+    p.add_argument("--scenario", default="default", help="built-in name or path to a .toml file")
+    p.add_argument("--episodes", type=_positive_int, default=1, help="number of episodes")
+    p.add_argument("--seed", type=int, default=0, help="seed of the first episode")
+    p.add_argument("--controller", choices=("mpc", "mpc+rl"), default="mpc")
+    p.add_argument("--out", default="runs/latest", help="output folder")
+    p.add_argument("--video", default=None, help="write an mp4 of the overhead camera here")
+    p.add_argument("--viewer", action="store_true", help="open MuJoCo's viewer (needs a display)")
+    p.set_defaults(func=_cmd_run)
     p = sub.add_parser("demo", help="scripted tour of the arm in a scenario; writes pictures")
     p.add_argument("--scenario", default="default", help="built-in name or path to a .toml file")
     p.add_argument("--seed", type=int, default=0, help="random seed")

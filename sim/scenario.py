@@ -247,7 +247,7 @@ class BinSpec:
 
     name: str
     position: tuple[float, float]  # [m] centre on the table
-    size: tuple[float, float, float] = (0.16, 0.16, 0.08)  # [m] outer x, y extents, wall height
+    size: tuple[float, float, float] = (0.2, 0.2, 0.08)  # [m] outer x, y extents, wall height
     wall: float = 0.008  # [m] wall thickness
     accepts: tuple[str, ...]
 

@@ -99,8 +99,9 @@ class ObjectState:
         held: Both pads have touched it for HOLD_STEPS steps (and not left it for LOSE_STEPS).
         damaged: A robot geom once pressed it harder than its crush limit (the normal forces
             of all contact points between the object and that geom, summed).
-        dropped: It left a closed hand (no pad on it for LOSE_STEPS steps while the hand was
-            still closing), or it reached the floor.
+        dropped: It left a squeezing hand (no pad on it for LOSE_STEPS steps while the last
+            hand command was narrower than the fingers were when it came), or it reached the
+            floor.
         peak_force: Largest normal force one robot geom has pressed it with [N].
         bin: Name of the bin it rests in, or None.
     """
@@ -272,6 +273,7 @@ class World:
         mujoco.mj_forward(self.model, self.data)
         self._hand.reset(self._width())
         self._grip_cmd = GripperCommand.open()
+        self._squeezing = False
         self._flags = [_ObjectFlags() for _ in scenario.objects]
         self._any_held = False
         self._warning_counts[:] = self.data.warning.number[_DIVERGENCE_IDS]
@@ -312,8 +314,10 @@ class World:
                 time=self.time,
                 reason="nonfinite_command",
             )
-        if gripper is not None:
+        if gripper is not None and gripper != self._grip_cmd:
             gripper.validate(self.limits)
+            # A command narrower than the fingers are now is a squeeze (until the next command).
+            self._squeezing = gripper.width < self._width() - 0.001
             self._grip_cmd = gripper
         tau_max = self.limits.tau_max
         if np.any(np.abs(tau) > tau_max):
@@ -421,7 +425,7 @@ class World:
                     touching.setdefault(k, []).append(i)
         if not touching and not self._any_held:
             return
-        closing = self._grip_cmd.width < self._width() + 0.005
+        closing = self._squeezing
         any_held = False
         pair_force: dict[int, float] = {}
         for k, flags in enumerate(self._flags):

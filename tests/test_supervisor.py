@@ -1,0 +1,162 @@
+"""The closed loop: four phases sort the objects, bad tasks are reported, the run writes its files.
+
+These tests drive the supervisor with ground-truth perception (tests/oracle.py), so a failure
+here is the controller's; the camera pipeline is tested in test_perception.py and end to end in
+test_run.py.
+"""
+
+from __future__ import annotations
+
+import json
+
+import pytest
+from oracle import OraclePerception
+
+from adaptarm.api import run
+from adaptarm.controller.supervisor import Phase, Supervisor, SupervisorConfig
+from adaptarm.errors import ConfigError
+from adaptarm.runlog import read_events
+from adaptarm.sim.scenario import load_scenario, scenario_from_dict
+from adaptarm.sim.world import World
+
+METRIC_KEYS = {
+    "episodes",
+    "success_rate",
+    "phases",
+    "infeasible",
+    "damaged_objects",
+    "dropped_objects",
+    "safety_violations",
+    "reaction_latency_ms",
+    "real_time_factor",
+    "wall_time_s",
+}
+
+
+@pytest.fixture(scope="module")
+def default_run(tmp_path_factory):
+    out = tmp_path_factory.mktemp("default_run")
+    result = run("default", episodes=1, seed=3, out=out, perception_factory=OraclePerception)
+    return result, out
+
+
+@pytest.fixture(scope="module")
+def infeasible_run(tmp_path_factory):
+    out = tmp_path_factory.mktemp("infeasible_run")
+    result = run("infeasible", episodes=1, seed=0, out=out, perception_factory=OraclePerception)
+    return result, out
+
+
+def test_default_episode_sorts_every_object_safely(default_run):
+    """One default episode delivers all six objects: nothing crushed or dropped, no limit broken."""
+    result, _ = default_run
+    record = result.episodes_detail[0]
+    assert record.error is None and not record.timed_out
+    assert record.delivered == record.objects == 6
+    assert result.damaged_objects == 0
+    assert result.dropped_objects == 0
+    assert result.safety_violations == 0, result.safety_by_kind
+    for phase in ("grasp", "transport", "delivery"):
+        assert result.phases[phase].successes >= 6
+
+
+def test_infeasible_objects_are_reported_not_attempted(infeasible_run):
+    """Each bad object gets one report with the expected code; the three good ones are sorted."""
+    result, out = infeasible_run
+    reports = {r["object"]: r for r in result.infeasible}
+    expected = {
+        o.name: o.expected for o in load_scenario("infeasible").objects if o.expected is not None
+    }
+    assert {name: r["code"] for name, r in reports.items()} == expected
+    assert all(r["message"] for r in reports.values())
+    assert result.episodes_detail[0].delivered == 3
+    assert result.success_rate == 1.0
+    # none was attempted: every grasp attempt is of a good object
+    events = read_events(out / "events.jsonl")
+    grasped = [e for e in events if e["event"] == "phase" and e.get("phase") == "grasp"]
+    assert len(grasped) == 3
+
+
+def test_run_writes_config_events_metrics_and_report(default_run):
+    """The output folder holds config.toml, events.jsonl, metrics.json and report.html + plots."""
+    _, out = default_run
+    metrics = json.loads((out / "metrics.json").read_text())
+    assert set(metrics) >= METRIC_KEYS
+    assert set(metrics["phases"]) == {"grasp", "transport", "delivery"}
+    assert set(metrics["reaction_latency_ms"]) == {"p50", "p99"}
+    assert metrics["episodes"] == 1
+    assert metrics["real_time_factor"] > 0
+    config = (out / "config.toml").read_text()
+    assert "[run]" in config and 'name = "default"' in config
+    events = read_events(out / "events.jsonl")
+    kinds = {e["event"] for e in events}
+    assert {"episode_start", "phase", "grasped", "verified", "episode_end", "graded"} <= kinds
+    assert all("t" in e for e in events)
+    html = (out / "report.html").read_text()
+    for png in ("phases.png", "episodes.png", "latency.png", "grip.png", "margins.png"):
+        assert png in html
+        assert (out / png).stat().st_size > 5000  # a real plot, not an empty canvas
+
+
+def test_threshold_rule_triggers_reanalysis():
+    """At or below 50 % rolling success (≥ 4 attempts) a phase re-analyses.
+
+    It then moves at half speed, and the event is logged once, with the rate.
+    """
+    scenario = load_scenario("default")
+    world = World(scenario, seed=0)
+    events = []
+    sup = Supervisor(scenario, OraclePerception(world), on_event=events.append)
+    sup._io = world
+    assert not sup.reanalysing(Phase.GRASP)
+    assert sup._speed() == 1.0
+    for success in (True, False, False, False):
+        sup._record(Phase.GRASP, success)
+    assert sup.stats[Phase.GRASP].rolling_rate == 0.25
+    assert sup.reanalysing(Phase.GRASP)
+    assert sup._speed() == 0.5
+    triggered = [e for e in events if e["event"] == "reanalysis"]
+    assert len(triggered) == 1 and triggered[0]["phase"] == "grasp"
+    for _ in range(6):
+        sup._record(Phase.GRASP, True)
+    assert not sup.reanalysing(Phase.GRASP)  # 6 of the last 10 succeeded
+    world.close()
+
+
+def test_supervisor_config_rejects_bad_values():
+    """Bad supervisor settings raise ConfigError naming the field."""
+    with pytest.raises(ConfigError, match="decision_period"):
+        SupervisorConfig(decision_period=0.0)
+    with pytest.raises(ConfigError, match="transport_speed"):
+        SupervisorConfig(transport_speed=1.5)
+    with pytest.raises(ConfigError, match="max_attempts"):
+        SupervisorConfig(max_attempts=0)
+
+
+def test_run_rejects_bad_arguments(tmp_path):
+    """Bad API arguments raise ConfigError naming the field, before anything is written."""
+    with pytest.raises(ConfigError, match="episodes"):
+        run("default", episodes=0, out=tmp_path / "a")
+    with pytest.raises(ConfigError, match="controller"):
+        run("default", controller="pid", out=tmp_path / "b", perception_factory=OraclePerception)
+    with pytest.raises(ConfigError, match="unknown"):
+        run("no-such-scenario", out=tmp_path / "c")
+    assert not (tmp_path / "a").exists()
+
+
+def test_reaction_to_a_push_is_within_100_ms(tmp_path):
+    """A push of the approached object is corrected for within 100 ms.
+
+    The latency runs from the moment the object is more than the correction threshold away from
+    the supervisor's belief (ground truth) to its corrected command.
+    """
+    data = load_scenario("default").to_dict()
+    block = next(o for o in data["objects"] if o["name"] == "wood_block")
+    block["pushes"] = [{"time": 1.2, "velocity": [0.04, 0.0], "duration": 1.0}]
+    data["objects"] = [block]
+    data["randomize"] = {"position": 0.0, "yaw": 0.0}
+    scenario = scenario_from_dict(data)
+    result = run(scenario, episodes=1, seed=0, out=tmp_path, perception_factory=OraclePerception)
+    assert result.reactions >= 1, "the push was never corrected for"
+    assert result.reaction_latency_ms["p99"] <= 100.0
+    assert result.episodes_detail[0].delivered == 1
