@@ -56,6 +56,7 @@ import numpy.typing as npt
 from proxsuite import proxqp
 
 from adaptarm._schema import as_float, as_int, as_str, set_field
+from adaptarm.controller.qp import DenseQp, DenseQpSettings
 from adaptarm.errors import ConfigError, InfeasibleTask, NoSolutionFound
 from adaptarm.models.catalog import Material
 from adaptarm.models.limits import PANDA_LIMITS
@@ -132,6 +133,9 @@ class GripConfig:
         )
         for name in ("regularization", "eps_abs"):
             set_field(self, name, as_float(getattr(self, name), field=name, positive=True))
+        # Everything of the QP that depends only on the configuration, made once here (the
+        # config is frozen) and shared, read-only, by every problem built with it.
+        object.__setattr__(self, "_layout", _Layout(self))
 
 
 def _vector(value: npt.ArrayLike, name: str, shape: tuple[int, ...]) -> FloatArray:
@@ -229,7 +233,23 @@ class GripTask:
         # Derived once here (the task is frozen), read by every build.
         object.__setattr__(self, "_points", points)
         object.__setattr__(self, "_normals", normals)
-        object.__setattr__(self, "_skews", np.stack([_skew(points[0]), _skew(points[1])]))
+        skews = np.stack([_skew(points[0]), _skew(points[1])])
+        object.__setattr__(self, "_skews", skews)
+        a_minus_g = self.acceleration - self.gravity
+        a_minus_g.setflags(write=False)
+        object.__setattr__(self, "_a_minus_g", a_minus_g)
+        # The contact frames turn the pyramids' edge along the tangential load, whose direction
+        # (unlike its size) does not depend on the safety margin: they, and with them the wrench
+        # map of the contact forces, are fixed by the task.
+        frames = _contact_frames(normals, self.mass * a_minus_g)
+        frames.setflags(write=False)
+        object.__setattr__(self, "_frames", frames)
+        wrench = np.empty((6, 6))
+        wrench[:3, 0:3] = frames[0]
+        wrench[:3, 3:6] = frames[1]
+        wrench[3:, :6] = np.concatenate(skews @ frames, axis=1)
+        wrench.setflags(write=False)
+        object.__setattr__(self, "_wrench", wrench)
 
     @classmethod
     def from_material(cls, material: Material, mass: float, **kwargs: object) -> GripTask:
@@ -254,7 +274,7 @@ class GripTask:
 
     def load(self, config: GripConfig) -> FloatArray:
         """The force the contacts must supply, s·m·(a − g) (3) [N]."""
-        return config.safety_margin * self.mass * (self.acceleration - self.gravity)
+        return config.safety_margin * self.mass * self._a_minus_g  # type: ignore[attr-defined]
 
 
 class GripProblem(NamedTuple):
@@ -352,69 +372,6 @@ def _contact_frames(normals: FloatArray, load: FloatArray) -> FloatArray:
     return np.array(rows).transpose(0, 2, 1)
 
 
-def build_grip_allocation(task: GripTask, config: GripConfig | None = None) -> GripProblem:
-    """Build the grip-force QP for ``task`` (see the module docstring for the model).
-
-    Args:
-        task: Object, contacts and motion.
-        config: Margins and limits; defaults to :class:`GripConfig`'s.
-
-    Returns:
-        The QP, ready for :func:`solve_grip`.
-    """
-    config = config or GripConfig()
-    points, normals = task.contacts()
-    load = task.load(config)
-    soft = config.patch_radius > 0.0
-    n = 8 if soft else 6
-    frames = _contact_frames(normals, load)
-
-    A = np.zeros((6, n))
-    A[:3, 0:3] = frames[0]
-    A[:3, 3:6] = frames[1]
-    A[3:, :6] = np.concatenate(task._skews @ frames, axis=1)  # type: ignore[attr-defined]
-    if soft:
-        A[3:, 6:8] = normals.T
-    b = np.zeros(6)
-    b[:3] = load
-
-    k = config.cone_facets
-    mu_c = task.friction * math.cos(math.pi / k)  # inscribed pyramid
-    facet = _facets(k).copy()
-    facet[:, 2] = -mu_c
-    signs = (1.0, -1.0) if soft else (1.0,)
-    rows = k * len(signs)  # facet rows per contact
-    G = np.zeros((2 * rows + 2, n))
-    h = np.zeros(2 * rows + 2)
-    for i in range(2):
-        for j, sign in enumerate(signs):
-            block = slice(i * rows + j * k, i * rows + (j + 1) * k)
-            G[block, 3 * i : 3 * i + 3] = facet
-            if soft:
-                gamma = 2.0 / 3.0 * task.friction * config.patch_radius  # [m]
-                G[block, 6 + i] = sign * mu_c / gamma
-    force_limit = min(task.crush_force, config.gripper_force_max)
-    normal_index = (2, 5)
-    G[-2, normal_index[0]] = G[-1, normal_index[1]] = 1.0
-    h[-2:] = force_limit
-    H = np.full(n, config.regularization)
-    H[list(normal_index)] = 1.0
-    return GripProblem(
-        H=np.diag(H),
-        c=np.zeros(n),
-        A=A,
-        b=b,
-        G=G,
-        h=h,
-        frames=frames,
-        points=points,
-        normal_index=normal_index,
-        force_limit=force_limit,
-        task=task,
-        config=config,
-    )
-
-
 @functools.cache
 def _facets(k: int) -> FloatArray:
     """Facet normals (cos θ_j, sin θ_j, 0), θ_j = π/k + 2πj/k: edge θ = 0 along t1."""
@@ -422,6 +379,103 @@ def _facets(k: int) -> FloatArray:
     out = np.column_stack([np.cos(theta), np.sin(theta), np.zeros(k)])
     out.setflags(write=False)
     return out
+
+
+class _Layout:
+    """The parts of the QP fixed by a :class:`GripConfig` (shapes, H, the facets' pattern)."""
+
+    def __init__(self, config: GripConfig) -> None:
+        self.soft = soft = config.patch_radius > 0.0
+        self.n = n = 8 if soft else 6
+        k = self.k = config.cone_facets
+        self.cos_half = math.cos(math.pi / k)  # inscribed pyramid: μ_c = μ cos(π/k)
+        self.signs = signs = (1.0, -1.0) if soft else (1.0,)
+        rows = k * len(signs)  # facet rows per contact
+        self.normal_index = (2, 5)
+        G = np.zeros((2 * rows + 2, n))
+        mu_entries: list[int] = []  # flat indices of the −μ_c entries (the f_n columns)
+        torsion_entries: list[int] = []  # flat indices of the ±μ_c/γ entries (the τ columns)
+        torsion_signs: list[float] = []
+        facet = _facets(k)
+        for i in range(2):
+            for j, sign in enumerate(signs):
+                block = range(i * rows + j * k, i * rows + (j + 1) * k)
+                G[block.start : block.stop, 3 * i : 3 * i + 2] = facet[:, :2]
+                mu_entries += [r * n + 3 * i + 2 for r in block]
+                if soft:
+                    torsion_entries += [r * n + 6 + i for r in block]
+                    torsion_signs += [sign] * k
+        G[-2, self.normal_index[0]] = G[-1, self.normal_index[1]] = 1.0
+        self.G = G
+        self.mu_entries = np.array(mu_entries)
+        self.torsion_entries = np.array(torsion_entries, dtype=np.int64)
+        self.torsion_signs = np.array(torsion_signs)
+        H = np.full(n, config.regularization)
+        H[list(self.normal_index)] = 1.0
+        self.H = np.diag(H)
+        self.c = np.zeros(n)
+        self.b = np.zeros(6)
+        self.h = np.zeros(2 * rows + 2)
+        for arr in (self.G, self.mu_entries, self.torsion_entries, self.torsion_signs):
+            arr.setflags(write=False)
+        for arr in (self.H, self.c, self.b, self.h):
+            arr.setflags(write=False)
+
+
+_DEFAULT_CONFIG = GripConfig()
+
+
+def build_grip_allocation(task: GripTask, config: GripConfig | None = None) -> GripProblem:
+    """Build the grip-force QP for ``task`` (see the module docstring for the model).
+
+    The configuration's fixed parts (H, the facets' pattern) and the task's (contact frames and
+    wrench map) are made once, when those objects are created; a build fills in the friction
+    coefficient, the load and the force limit.
+
+    Args:
+        task: Object, contacts and motion.
+        config: Margins and limits; defaults to :class:`GripConfig`'s.
+
+    Returns:
+        The QP, ready for :func:`solve_grip`. ``H`` and ``c`` are shared, read-only arrays.
+    """
+    config = config or _DEFAULT_CONFIG
+    layout: _Layout = config._layout  # type: ignore[attr-defined]
+    load = task.load(config)
+    if layout.soft:
+        _, normals = task.contacts()
+        A = np.zeros((6, 8))
+        A[:, :6] = task._wrench  # type: ignore[attr-defined]
+        A[3:, 6:8] = normals.T
+    else:
+        A = task._wrench.copy()  # type: ignore[attr-defined]
+    b = layout.b.copy()
+    b[:3] = load
+
+    mu_c = task.friction * layout.cos_half  # inscribed pyramid
+    G = layout.G.copy()
+    G_flat = G.ravel()  # a view: G is a fresh contiguous copy
+    G_flat[layout.mu_entries] = -mu_c
+    if layout.soft:
+        gamma = 2.0 / 3.0 * task.friction * config.patch_radius  # [m]
+        G_flat[layout.torsion_entries] = layout.torsion_signs * mu_c / gamma
+    force_limit = min(task.crush_force, config.gripper_force_max)
+    h = layout.h.copy()
+    h[-2:] = force_limit
+    return GripProblem(
+        H=layout.H,
+        c=layout.c,
+        A=A,
+        b=b,
+        G=G,
+        h=h,
+        frames=task._frames,  # type: ignore[attr-defined]
+        points=task.contacts()[0],
+        normal_index=layout.normal_index,
+        force_limit=force_limit,
+        task=task,
+        config=config,
+    )
 
 
 def required_squeeze_force(task: GripTask, config: GripConfig | None = None) -> float | None:
@@ -454,9 +508,11 @@ def required_squeeze_force(task: GripTask, config: GripConfig | None = None) -> 
 
 
 class GripQp:
-    """A proxsuite dense QP (equalities and inequalities) initialised once per shape.
+    """The grip QP's proxsuite dense solver (equalities and inequalities), kept between calls.
 
-    Settings that differ from proxsuite's defaults, each for a reason seen on this problem:
+    One solver per shape (:class:`~adaptarm.controller.qp.DenseQp`): the relaxed and the limited
+    QP differ by two rows. Settings that differ from proxsuite's defaults, each for a reason seen
+    on this problem:
 
     * ``eps_primal_inf`` = 0 (infeasibility detection off): with the default 1e-4 proxsuite 0.8
       declared about 4 % of feasible random grasps primal infeasible after a few iterations, and
@@ -475,8 +531,16 @@ class GripQp:
     def __init__(self, eps_abs: float = 1e-9, max_iter: int = 200) -> None:
         self.eps_abs = eps_abs
         self.max_iter = max_iter
-        # One solver per shape: the relaxed and the limited QP differ by two rows.
-        self._qps: dict[tuple[int, int, int], tuple[proxqp.dense.QP, FloatArray]] = {}
+        self._qp = DenseQp(
+            DenseQpSettings(
+                eps_abs=eps_abs,
+                max_iter=max_iter,
+                initial_guess=proxqp.InitialGuess.NO_INITIAL_GUESS,
+                default_mu_in=1e-4,
+                default_mu_eq=1e-6,
+                eps_primal_inf=0.0,
+            )
+        )
 
     def solve(
         self,
@@ -492,25 +556,7 @@ class GripQp:
         Returns:
             The solution and proxsuite's status name (``"PROXQP_SOLVED"`` on success).
         """
-        shape = (len(c), len(b), len(h))
-        if shape not in self._qps:
-            qp = proxqp.dense.QP(*shape, False)
-            qp.settings.eps_abs = self.eps_abs
-            qp.settings.eps_rel = 0.0
-            qp.settings.max_iter = self.max_iter
-            qp.settings.eps_primal_inf = 0.0
-            qp.settings.default_mu_in = 1e-4
-            qp.settings.default_mu_eq = 1e-6
-            qp.settings.initial_guess = proxqp.InitialGuess.NO_INITIAL_GUESS
-            l_in = np.full(len(h), -1e20)  # proxsuite's "no lower bound" on G x
-            qp.init(H, c, A, b, G, l_in, h)
-            self._qps[shape] = (qp, l_in)
-        else:
-            qp, l_in = self._qps[shape]
-            qp.update(H=H, g=c, A=A, b=b, C=G, l=l_in, u=h)
-        qp.solve()
-        results = qp.results
-        return results.x.copy(), results.info.status.name
+        return self._qp.solve(H, c, A, b, G, h)
 
 
 def _describe(task: GripTask, config: GripConfig) -> str:
@@ -523,22 +569,26 @@ def _describe(task: GripTask, config: GripConfig) -> str:
 
 def _solution(problem: GripProblem, x: FloatArray, status: str, balance: float) -> GripSolution:
     i1, i2 = problem.normal_index
-    forces = np.stack([problem.frames[0] @ x[0:3], problem.frames[1] @ x[3:6]])
+    # f_i = R_i φ_i for both contacts in one product: (2, 3, 3) @ (2, 3, 1).
+    forces = (problem.frames @ x[:6].reshape(2, 3, 1)).reshape(2, 3)
     xs = x.tolist()
     normal = [xs[i1], xs[i2]]
     tangential = [math.hypot(xs[0], xs[1]), math.hypot(xs[3], xs[4])]
     mu = problem.task.friction
     usage = [t / (mu * f) if f > 0 else 0.0 for t, f in zip(tangential, normal, strict=True)]
     squeeze = max(normal)
+    torsion = xs[6:8] if len(xs) == 8 else [0.0, 0.0]
+    # One array for the four per-finger pairs (its rows are independent views): one NumPy call.
+    pairs = np.array([normal, tangential, torsion, usage])
     return GripSolution(
         forces=forces,
-        normal_forces=np.array(normal),
-        tangential_forces=np.array(tangential),
-        torsion=np.array(xs[6:8] if len(xs) == 8 else [0.0, 0.0]),
+        normal_forces=pairs[0],
+        tangential_forces=pairs[1],
+        torsion=pairs[2],
         squeeze_force=squeeze,
         force_limit=problem.force_limit,
         force_margin=problem.force_limit / squeeze if squeeze > 0 else math.inf,
-        friction_usage=np.array(usage),
+        friction_usage=pairs[3],
         wrench_residual=balance,
         status=status,
     )
@@ -600,8 +650,10 @@ def solve_grip(problem: GripProblem, *, qp: GripQp | None = None) -> GripSolutio
 
 def _residual(problem: GripProblem, x: FloatArray) -> tuple[float, float]:
     """Largest wrench-balance error [N, N m] and largest friction-facet violation [N]."""
-    balance = float(np.max(np.abs(problem.A @ x - problem.b)))
-    return balance, float(np.max(problem.G[:-2] @ x))
+    gap = problem.A @ x
+    gap -= problem.b
+    # ndarray methods skip np.max's dispatch (≈ 1 µs a call here).
+    return float(np.abs(gap).max()), float((problem.G[:-2] @ x).max())
 
 
 def _raise_unbalanced(problem: GripProblem, status: str) -> None:

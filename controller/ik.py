@@ -48,8 +48,10 @@ import numpy as np
 import numpy.typing as npt
 import pinocchio as pin
 from proxsuite import proxqp
+from scipy.linalg.lapack import dposv as _dposv
 
 from adaptarm._schema import as_float, as_int, set_field
+from adaptarm.controller.qp import Constraint, DenseQp, DenseQpSettings, Objective
 from adaptarm.errors import ConfigError, NoSolutionFound
 from adaptarm.models import constants as C
 from adaptarm.models.limits import PANDA_LIMITS, PandaLimits
@@ -74,20 +76,6 @@ _NULLSPACE_EPS = 1e-6  # [-] damping of the null-space projector's 6×6 inverse 
 # A seed whose tolerance-scaled residual fell by less than 1 % over 20 steps is abandoned.
 _STALL_WINDOW = 20
 _STALL_RATIO = 0.99
-
-
-class Objective(NamedTuple):
-    r"""A quadratic cost :math:`\tfrac12 x^\top H x + c^\top x`."""
-
-    H: FloatArray
-    c: FloatArray
-
-
-class Constraint(NamedTuple):
-    r"""Linear inequalities :math:`G x \le h`; an empty ``Constraint()`` is inactive."""
-
-    G: FloatArray | None = None
-    h: FloatArray | None = None
 
 
 @dataclass(frozen=True, kw_only=True)
@@ -210,9 +198,10 @@ class IkResult(NamedTuple):
     converged: bool
 
 
-# Each numpy call costs about 1 µs of overhead on these machines, and a step runs every control
-# tick, so the checks and the step below use as few calls as possible (a dot product is finite iff
-# every entry is finite and not huge; a 3×3 determinant in plain Python beats np.linalg.det).
+# Each NumPy call costs 0.3–1 µs of overhead on these machines and a step runs every control tick,
+# so the checks and the step below use as few calls as possible: small scalar work is done on
+# Python floats (a 3×3 determinant or a 6-vector norm), constants are made once per
+# configuration (:class:`_Workspace`), and the 6×6 solve calls LAPACK directly.
 
 
 def _as_se3(T_target: pin.SE3 | npt.ArrayLike) -> pin.SE3:
@@ -228,14 +217,16 @@ def _as_se3(T_target: pin.SE3 | npt.ArrayLike) -> pin.SE3:
                 value=M.shape,
                 allowed="(4, 4)",
             )
-    if not math.isfinite(float(np.vdot(M, M))):
+    (a, b, c, x), (d, e, f, y), (g, h, i, z), (l0, l1, l2, l3) = M.tolist()
+    norm_R = a * a + b * b + c * c + d * d + e * e + f * f + g * g + h * h + i * i
+    rest = x * x + y * y + z * z + l0 * l0 + l1 * l1 + l2 * l2 + l3 * l3
+    if not math.isfinite(norm_R + rest):  # NaN or Inf anywhere (or values beyond 1e154)
         raise ConfigError("must be finite", field="T_target", value=M, allowed="finite")
-    R = M[:3, :3]
-    (a, b, c), (d, e, f), (g, h, i) = R.tolist()
     det = a * (e * i - f * h) - b * (d * i - f * g) + c * (d * h - e * g)
     # ‖R‖²_F = Σσ² ≥ 3 (Πσ)^(2/3) = 3 when det R = 1 (AM–GM), with equality only if every singular
     # value is 1: both equalities hold iff R is a rotation. The full test runs only when they fail.
-    if abs(float(np.vdot(R, R)) - 3.0) > 1e-10 or abs(det - 1.0) > 1e-10:
+    if abs(norm_R - 3.0) > 1e-10 or abs(det - 1.0) > 1e-10:
+        R = M[:3, :3]
         RtR = R.T @ R
         if not np.allclose(RtR, np.eye(3), atol=1e-6) or abs(det - 1.0) > 1e-5:
             raise ConfigError(
@@ -285,17 +276,34 @@ class _Workspace:
         lim, m = config.limits, config.limit_margin
         self.config = config
         self.w = np.repeat([config.position_weight, config.orientation_weight], 3)
+        self.w_list = self.w.tolist()
         self.q_nominal = np.asarray(config.q_nominal, dtype=np.float64)
         self.q_hi = lim.q_max - m
         self.q_lo = lim.q_min + m
         self.eye = np.eye(7)
         self.eye_w = config.posture_weight * self.eye
+        self.eps_eye6 = _NULLSPACE_EPS * np.eye(6)
         self.G_box = np.vstack([self.eye, -self.eye])
         self.dq_max = lim.v_max * config.dt
         self.neg_dq_max = -self.dq_max
-        self.velocity = Constraint(self.G_box, np.concatenate([self.dq_max, self.dq_max]))
         self.G = np.vstack([self.G_box, self.G_box])
-        for arr in (self.w, self.q_nominal, self.q_hi, self.q_lo, self.eye, self.eye_w, self.G):
+        self.no_posture = Objective(np.zeros((7, 7)), np.zeros(7))
+        # h = h0 + S q: [q_hi − q, q − q_lo, dq_max, dq_max] (position rows, then velocity rows).
+        self.h0 = np.concatenate([self.q_hi, -self.q_lo, self.dq_max, self.dq_max])
+        self.S = np.vstack([-self.eye, self.eye, np.zeros((14, 7))])
+        for arr in (
+            self.w,
+            self.q_nominal,
+            self.q_hi,
+            self.q_lo,
+            self.eye,
+            self.eye_w,
+            self.eps_eye6,
+            self.G,
+            self.h0,
+            self.S,
+            *self.no_posture,
+        ):
             arr.setflags(write=False)
 
 
@@ -325,21 +333,25 @@ def _posture_objective(J_e: FloatArray, q: FloatArray, ws: _Workspace) -> Object
     """
     w_p = ws.config.posture_weight
     if w_p == 0.0:
-        return Objective(np.zeros((7, 7)), np.zeros(7))
-    JJt = J_e @ J_e.T
-    JJt.flat[::7] += _NULLSPACE_EPS  # the diagonal of a 6×6
-    wN = ws.eye_w - (w_p * J_e.T) @ np.linalg.solve(JJt, J_e)
+        return ws.no_posture
+    # J_e J_eᵀ + εI is symmetric positive definite: a Cholesky solve straight from LAPACK
+    # (≈ 1.5 µs; np.linalg.solve costs ≈ 8 µs here, nearly all of it overhead).
+    _, X, info = _dposv(J_e @ J_e.T + ws.eps_eye6, J_e)
+    if info != 0:  # not positive definite: only non-finite input gets here
+        raise NoSolutionFound(
+            f"IK null-space projector: LAPACK dposv info {info}", status=f"dposv {info}"
+        )
+    wN = ws.eye_w - (w_p * J_e.T) @ X
     return Objective(wN, wN @ (q - ws.q_nominal))
 
 
-def _position_limit(q: FloatArray, ws: _Workspace) -> Constraint:
-    """Joint range with margin m: q_min + m ≤ q + Δq ≤ q_max − m, as [I; −I] Δq ≤ h."""
-    return Constraint(ws.G_box, np.concatenate([ws.q_hi - q, q - ws.q_lo]))
+def _limits(q: FloatArray, ws: _Workspace) -> tuple[FloatArray, FloatArray]:
+    """Both joint limits as G Δq ≤ h: ``(G, h)``, G (28, 7), h = h0 + S q in one product.
 
-
-def _velocity_limit(ws: _Workspace) -> Constraint:
-    """Joint speed |Δq| ≤ v_max·dt, as [I; −I] Δq ≤ h."""
-    return ws.velocity
+    Rows 0–13: the joint range with margin m, q_min + m ≤ q + Δq ≤ q_max − m, as [I; −I]. Rows
+    14–27: the joint speed, |Δq| ≤ v_max·dt, as [I; −I].
+    """
+    return ws.G, ws.h0 + ws.S @ q
 
 
 def build_ik(
@@ -375,7 +387,14 @@ def build_ik(
     q_full[arm] = q
     q_full[-2:] = 0.5 * finger_width
     frame_id = model.getFrameId(C.TCP_FRAME)
-    return _build(model, data, q, q_full, arm, frame_id, target, _Workspace(config))
+    return _build(model, data, q, q_full, _as_slice(arm), frame_id, target, _Workspace(config))
+
+
+def _as_slice(index: npt.NDArray[np.int64]) -> slice | npt.NDArray[np.int64]:
+    """A contiguous index array as a slice (basic indexing is ≈ 1 µs cheaper than fancy)."""
+    if index.size and np.array_equal(index, np.arange(index[0], index[0] + index.size)):
+        return slice(int(index[0]), int(index[0]) + index.size)
+    return index
 
 
 def _build(
@@ -383,7 +402,7 @@ def _build(
     data: pin.Data,
     q: FloatArray,
     q_full: FloatArray,
-    arm: npt.NDArray[np.int64],
+    arm: slice | npt.NDArray[np.int64],
     frame_id: int,
     target: pin.SE3,
     ws: _Workspace,
@@ -395,34 +414,45 @@ def _build(
     pose, error, J_e, T_err = _pose_objective(J_tcp, data.oMf[frame_id], target, ws)
     posture = _posture_objective(J_e, q, ws)
     H = pose.H + posture.H
-    lm = ws.config.lm_damping * float(error @ (ws.w * error))
-    H.flat[::8] += ws.config.damping + lm  # the diagonal of a 7×7
-    position, velocity = _position_limit(q, ws), _velocity_limit(ws)
-    # Both limits are boxes; their intersection is what the solver sees.
-    upper = np.minimum(ws.q_hi - q, ws.dq_max)
-    lower = np.maximum(ws.q_lo - q, ws.neg_dq_max)
+    e0, e1, e2, e3, e4, e5 = error.tolist()
+    w0, w1, w2, w3, w4, w5 = ws.w_list
+    weighted = w0 * e0 * e0 + w1 * e1 * e1 + w2 * e2 * e2
+    weighted += w3 * e3 * e3 + w4 * e4 * e4 + w5 * e5 * e5
+    diagonal = H.ravel()[::8]  # a view: H is a fresh contiguous 7×7
+    np.add(diagonal, ws.config.damping + ws.config.lm_damping * weighted, out=diagonal)
+    G, h = _limits(q, ws)
+    # Both limits are boxes; their intersection is what the solver sees. With
+    # h = [q_hi − q, q − q_lo, dq_max, dq_max]: upper = min(q_hi − q, dq_max) and
+    # lower = max(q_lo − q, −dq_max) = −min(q − q_lo, dq_max).
+    bounds = np.minimum(h[:14], h[14:])
+    upper, lower = bounds[:7], bounds[7:]
+    np.negative(lower, out=lower)
     # From outside the margin band (a measured q), move back inward as fast as allowed.
     np.minimum(lower, upper, out=lower)
+    t = T_err.translation.tolist()
     return IkProblem(
         H=H,
         c=pose.c + posture.c,
-        G=ws.G,
-        h=np.concatenate([position.h, velocity.h]),
+        G=G,
+        h=h,
         lower=lower,
         upper=upper,
         q=q,
         error=error,
         jacobian=J_e,
-        position_error=_norm(T_err.translation),
-        orientation_error=_norm(error[3:]),  # the angular part of log6 is log3 of R
+        position_error=math.sqrt(t[0] * t[0] + t[1] * t[1] + t[2] * t[2]),
+        # The angular part of log6 is log3 of R.
+        orientation_error=math.sqrt(e3 * e3 + e4 * e4 + e5 * e5),
     )
 
 
 class IkQp:
-    """A proxsuite dense QP with box constraints, initialised once per size and then updated.
+    """The IK step's proxsuite dense QP (box constraints only), kept between steps.
 
-    Re-using the solver object (``update`` + ``solve``) avoids proxsuite's set-up cost: about
-    34 µs per 7-variable IK QP against about 60 µs through qpsolvers (FIELD-NOTES).
+    Settings that differ from proxsuite's defaults: the unconstrained optimum as the first guess
+    (proxsuite's "equality constrained" guess; there are no equalities) and a smaller proximal
+    parameter: 3 iterations instead of 9 on reaching steps where the speed bounds bind. A step
+    then depends only on its problem (deterministic), unlike a warm start from the previous one.
 
     Args:
         eps_abs: Absolute tolerance [-].
@@ -430,8 +460,14 @@ class IkQp:
 
     def __init__(self, eps_abs: float = 1e-7) -> None:
         self.eps_abs = eps_abs
-        self._qp: proxqp.dense.QP | None = None
-        self._n = -1
+        self._qp = DenseQp(
+            DenseQpSettings(
+                eps_abs=eps_abs,
+                initial_guess=proxqp.InitialGuess.EQUALITY_CONSTRAINED_INITIAL_GUESS,
+                default_mu_in=1e-3,
+                box=True,
+            )
+        )
 
     def solve(
         self, H: FloatArray, c: FloatArray, lower: FloatArray, upper: FloatArray
@@ -441,24 +477,7 @@ class IkQp:
         Returns:
             The solution and proxsuite's status name (``"PROXQP_SOLVED"`` on success).
         """
-        n = len(c)
-        if self._qp is None or n != self._n:
-            qp = proxqp.dense.QP(n, 0, 0, True)
-            qp.settings.eps_abs = self.eps_abs
-            qp.settings.eps_rel = 0.0
-            # The unconstrained optimum as the first guess (proxsuite's "equality constrained"
-            # guess; there are no equalities) and a smaller proximal parameter: 3 iterations
-            # instead of 9 on reaching steps where the speed bounds bind. A step then depends
-            # only on its problem (deterministic), unlike a warm start from the previous one.
-            qp.settings.initial_guess = proxqp.InitialGuess.EQUALITY_CONSTRAINED_INITIAL_GUESS
-            qp.settings.default_mu_in = 1e-3
-            qp.init(H, c, None, None, None, None, None, lower, upper)
-            self._qp, self._n = qp, n
-        else:
-            self._qp.update(H=H, g=c, l_box=lower, u_box=upper)
-        self._qp.solve()
-        results = self._qp.results
-        return results.x.copy(), results.info.status.name
+        return self._qp.solve(H, c, lower=lower, upper=upper)
 
 
 def solve_ik(problem: IkProblem, *, qp: IkQp | None = None) -> FloatArray:
@@ -476,7 +495,7 @@ def solve_ik(problem: IkProblem, *, qp: IkQp | None = None) -> FloatArray:
     """
     qp = qp or IkQp()
     dq, status = qp.solve(problem.H, problem.c, problem.lower, problem.upper)
-    if status != "PROXQP_SOLVED" or not np.all(np.isfinite(dq)):
+    if status != "PROXQP_SOLVED" or not math.isfinite(float(dq @ dq)):
         raise NoSolutionFound(
             f"IK step QP not solved: proxsuite status {status}", problem=problem, status=status
         )
@@ -505,7 +524,7 @@ class IkSolver:
             finger_width, field="finger_width", lo=0.0, hi=self.config.limits.gripper_width_max
         )
         self.qp = IkQp(self.config.eps_abs)
-        self._arm = arm_velocity_indices(self.model)
+        self._arm = _as_slice(arm_velocity_indices(self.model))
         self._frame = self.model.getFrameId(C.TCP_FRAME)
         self._q_full = np.zeros(self.model.nq)
         self._q_full[-2:] = 0.5 * self.finger_width
@@ -519,7 +538,10 @@ class IkSolver:
 
     def build(self, q: npt.ArrayLike, T_target: pin.SE3 | npt.ArrayLike) -> IkProblem:
         """Build one step's QP (see :func:`build_ik`) with this solver's model and data."""
-        q = _as_arm_q(q)
+        return self._build(_as_arm_q(q), _as_se3(T_target))
+
+    def _build(self, q: FloatArray, target: pin.SE3) -> IkProblem:
+        """:meth:`build` for inputs already checked."""
         self._q_full[self._arm] = q
         return _build(
             self.model,
@@ -528,7 +550,7 @@ class IkSolver:
             self._q_full,
             self._arm,
             self._frame,
-            _as_se3(T_target),
+            target,
             self._ws,
         )
 
@@ -603,7 +625,7 @@ class IkSolver:
             q = seed
             history: list[float] = []
             for k in range(n_iters + 1):
-                problem = self.build(q, target)
+                problem = self._build(q, target)  # q and target checked above
                 if (
                     problem.position_error <= cfg.position_tolerance
                     and problem.orientation_error <= cfg.orientation_tolerance

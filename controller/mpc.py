@@ -253,12 +253,14 @@ class MpcPlan:
     def sample_many(self, times: npt.ArrayLike) -> tuple[FloatArray, FloatArray, FloatArray]:
         """:meth:`sample` at many times at once: arrays (len(times), 7) of q, v, a."""
         n = len(self.u)
-        s = (np.asarray(times) - self.t0) / self.dt
-        k = np.clip(s.astype(np.int64), 0, n - 1)
+        times = np.asarray(times)
+        s = (times - self.t0) / self.dt
+        # np.minimum/np.maximum rather than np.clip: the same numbers, ≈ 3 µs less each here.
+        k = np.minimum(np.maximum(s.astype(np.int64), 0), n - 1)
         past = s >= n
-        tau = np.clip(np.asarray(times) - self.t0 - k * self.dt, 0.0, None)[:, None]
+        tau = np.maximum(times - self.t0 - k * self.dt, 0.0)[:, None]
         q0, v0 = self.x[k, :NQ], self.x[k, NQ:]
-        a = self.u[k].copy()
+        a = self.u[k]  # fancy indexing: already a copy
         q = q0 + tau * v0 + 0.5 * tau**2 * a
         v = v0 + tau * a
         q[past], v[past], a[past] = self.x[-1, :NQ], self.x[-1, NQ:], 0.0
@@ -342,18 +344,38 @@ class TcpMpc:
         self.jerk_step = frac * limits.j_max * cfg.tick  # largest change of u_0 per tick
         self.tau_bound = frac * limits.tau_max
         self.posture = np.asarray(limits.q_mid)
-        self._qp_data = self._build_qp()
+        self._build_qp()
+        # Work arrays of linearize() and solve(), allocated once.
+        nq9, nv9 = self.model.nq, self.model.nv
+        self._node_offsets = cfg.dt * np.arange(self.N + 1, dtype=np.float64)
+        self._q9_nodes = np.tile(pin.neutral(self.model), (self.N + 1, 1))
+        self._v9_nodes = np.zeros((self.N, nv9))
+        self._a9_nodes = np.zeros((self.N, nv9))
+        self._tau9 = np.empty((self.N, nv9))
+        self._dq9 = np.empty((self.N, nv9, nv9))
+        self._dv9 = np.empty((self.N, nv9, nv9))
+        self._M9 = np.empty((self.N, nv9, nv9))
+        self._Jw9 = np.empty((self.N, 6, nv9))
+        self._R9 = np.empty((self.N, 3, 3))
+        self._p9 = np.empty((self.N, 3))
+        self._Jlog = np.empty((self.N, 3, 3))
+        w_pose = np.array([cfg.w_position] * 3 + [cfg.w_orientation] * 3)
+        w_node = np.ones(self.N)
+        w_node[-1] = cfg.w_terminal
+        self._pose_weights = w_pose[None, :, None] * w_node[:, None, None]  # (N, 6, 1)
+        if nq9 != nv9:
+            raise ConfigError("the Pinocchio model must have nq = nv (revolute joints only)")
         self.counters = MpcCounters()
         self.plan: MpcPlan | None = None
         self._a_prev = np.zeros(NQ)
         self._failures = 0
 
     # ------------------------------------------------------------------ build (once)
-    def _build_qp(self) -> ca.Function:
-        """Build the solver (``self._qp``) and the function that assembles a tick's QP data.
+    def _build_qp(self) -> None:
+        """Build the solver (``self._qp``), its zero-copy buffer and the per-tick data arrays.
 
-        The data function takes only what changes per tick; constant nonzeros (the dynamics
-        rows, constant weights and bounds) live inside it.
+        The constant nonzeros (the dynamics rows, constant weights and bounds) are written once;
+        a tick only overwrites the entries that change (:meth:`_load_qp`).
         """
         cfg, N = self.config, self.N
         stride = NX + NU
@@ -432,40 +454,40 @@ class TcpMpc:
         )
         self._tau_rows = np.array(tau_rows)
 
-        # Symbolic per-tick inputs.
-        hq = ca.MX.sym("hq", hq_idx.size)  # pose Gauss–Newton blocks, nodes 1…N (row-major 7×7)
-        dtau = ca.MX.sym("dtau", tau_idx.size)  # [∂τ/∂q ∂τ/∂v M] per stage (row-major 7×21)
-        tau_off = ca.MX.sym("tau_off", N * NQ)  # τ̄ − ∂τ/∂x x̄ − M ū per stage
-        x0 = ca.MX.sym("x0", NX)
-        u0_lb = ca.MX.sym("u0_lb", NU)
-        u0_ub = ca.MX.sym("u0_ub", NU)
-        v_scale = ca.MX.sym("v_scale")
+        # Per-tick data live in NumPy arrays allocated once and bound to the solver through
+        # ``Function.buffer()``: HPIPM reads and writes them in place. Converting NumPy to
+        # ``casadi.DM`` costs ≈ 53 ns per number here (≈ 0.4 ms per tick for this QP's
+        # 15 000 nonzeros and bounds); the buffer costs nothing per number.
+        self._h_nz = h_const.copy()  # Hessian nonzeros, CCS order of Hsp
+        self._hq_idx = hq_idx
+        self._h_const_hq = h_const[hq_idx]
+        self._a_nz = a_const.copy()  # constraint-matrix nonzeros, CCS order of Asp
+        self._tau_idx = tau_idx
+        self._a_const_tau = a_const[tau_idx]
+        self._g = np.zeros(n_var)
+        # Bounds on [x0 u0 x1 u1 … xN]: x0 fixed to the measured state, u0 within the jerk
+        # step, nodes 1…N within the position and (speed-scaled) velocity limits.
+        self._lbx, self._ubx = np.empty(n_var), np.empty(n_var)
+        for bound, x_b, a_b in (
+            (self._lbx, self.x_lb, -self.a_bound),
+            (self._ubx, self.x_ub, self.a_bound),
+        ):
+            stages = bound[: N * stride].reshape(N, stride)
+            stages[:, :NX] = x_b
+            stages[:, NX:] = a_b
+            bound[N * stride :] = x_b
+        self._v_idx = np.concatenate([np.arange(NQ, NX) + i for i in xi[1:]])
+        self._v_lb = self._lbx[self._v_idx].copy()
+        self._v_ub = self._ubx[self._v_idx].copy()
+        self._lba, self._uba = np.zeros(n_con), np.zeros(n_con)
+        self._tau_row_idx = np.concatenate([np.arange(NQ) + r for r in tau_rows])
+        self._neg_tau_bound = np.tile(-self.tau_bound, N)
+        self._pos_tau_bound = np.tile(self.tau_bound, N)
+        self._w0 = np.zeros(n_var)  # the warm start
+        self._lam_x0, self._lam_a0 = np.zeros(n_var), np.zeros(n_con)
+        self._sol_x, self._sol_cost = np.zeros(n_var), np.zeros(1)
+        self._sol_lam_a, self._sol_lam_x = np.zeros(n_con), np.zeros(n_var)
 
-        def scatter(const: FloatArray, idx: npt.NDArray[np.int64], values: ca.MX) -> ca.MX:
-            select = ca.DM(
-                ca.Sparsity.triplet(const.size, idx.size, idx.tolist(), list(range(idx.size))),
-                1.0,
-            )
-            return ca.DM(const) + ca.mtimes(select, values)
-
-        H = ca.MX(Hsp, scatter(h_const, hq_idx, hq))
-        Amat = ca.MX(Asp, scatter(a_const, tau_idx, dtau))
-        # (Any: casadi's stubs do not type mixed MX/DM lists.)
-        lb_parts: list[Any] = [x0, u0_lb]
-        ub_parts: list[Any] = [x0, u0_ub]
-        for k in range(1, N + 1):
-            lb_parts.append(ca.vertcat(ca.DM(self.x_lb[:NQ]), v_scale * ca.DM(self.x_lb[NQ:])))
-            ub_parts.append(ca.vertcat(ca.DM(self.x_ub[:NQ]), v_scale * ca.DM(self.x_ub[NQ:])))
-            if k < N:
-                lb_parts.append(ca.DM(-self.a_bound))
-                ub_parts.append(ca.DM(self.a_bound))
-        lbx, ubx = ca.vertcat(*lb_parts), ca.vertcat(*ub_parts)
-        lba_parts: list[Any] = []
-        uba_parts: list[Any] = []
-        for k in range(N):
-            off = tau_off[k * NQ : (k + 1) * NQ]
-            lba_parts += [ca.DM.zeros(NX), ca.DM(-self.tau_bound) - off]
-            uba_parts += [ca.DM.zeros(NX), ca.DM(self.tau_bound) - off]
         opts: dict[str, Any] = {
             "N": N,
             "nx": [NX] * (N + 1),
@@ -485,18 +507,33 @@ class TcpMpc:
             },
         }
         self._qp = ca.conic("tcp_mpc_qp", "hpipm", {"h": Hsp, "a": Asp}, opts)
-        # The QP data are assembled by a CasADi function and handed to the solver as CasADi
-        # matrices, never as NumPy arrays. (Calling HPIPM inside an MX function graph segfaults
-        # with casadi 3.8.2's plugin, so the solver is called on its own.)
-        inputs: list[Any] = [hq, dtau, tau_off, x0, u0_lb, u0_ub, v_scale]
-        outputs: list[Any] = [H, Amat, lbx, ubx, ca.vertcat(*lba_parts), ca.vertcat(*uba_parts)]
-        return ca.Function(
-            "tcp_mpc_qp_data",
-            inputs,
-            outputs,
-            ["hq", "dtau", "tau_off", "x0", "u0_lb", "u0_ub", "v_scale"],
-            ["h", "a", "lbx", "ubx", "lba", "uba"],
-        )
+        bound_in = {
+            "h": self._h_nz,
+            "g": self._g,
+            "a": self._a_nz,
+            "lba": self._lba,
+            "uba": self._uba,
+            "lbx": self._lbx,
+            "ubx": self._ubx,
+            "x0": self._w0,
+            "lam_x0": self._lam_x0,
+            "lam_a0": self._lam_a0,
+        }
+        bound_out = {
+            "x": self._sol_x,
+            "cost": self._sol_cost,
+            "lam_a": self._sol_lam_a,
+            "lam_x": self._sol_lam_x,
+        }
+        self._qp_args: list[tuple[int, memoryview]] = []
+        for i, name in enumerate(self._qp.name_in()):
+            if self._qp.sparsity_in(i).nnz() == 0:
+                continue  # 'q' and 'p' (quadratic constraints): unused by a plain QP
+            arr = bound_in[name]
+            if arr.size != self._qp.sparsity_in(i).nnz():
+                raise ConfigError(f"internal: QP input {name!r} has the wrong size")
+            self._qp_args.append((i, arr.data))  # ndarray.data: a memoryview of the buffer
+        self._qp_res = [(i, bound_out[name].data) for i, name in enumerate(self._qp.name_out())]
 
     @staticmethod
     def _lookup(sp: ca.Sparsity, nrow: int, ncol: int) -> npt.NDArray[np.int64]:
@@ -557,31 +594,46 @@ class TcpMpc:
             and ``dtau`` (N, 7, 21) = [∂τ/∂q, ∂τ/∂q̇, M] at stages 0…N−1.
         """
         N = self.N
-        e = np.empty((N, 6))
-        J = np.empty((N, 6, NQ))
-        tau = np.empty((N, NQ))
-        dtau = np.empty((N, NQ, NX + NU))
         model, data, fid = self.model, self.data, self._frame
-        R_star_T = target.rotation.T
-        p_ref = np.tile(target.position, (N, 1)) if ref_positions is None else ref_positions
+        # The loop only calls Pinocchio and copies its results into stacks; everything else is
+        # done once on the stacks (one NumPy call costs ≈ 0.3–1 µs, a Pinocchio call 0.3–6 µs).
+        q9, v9, a9 = self._q9_nodes, self._v9_nodes, self._a9_nodes
+        q9[:, :NQ] = x[:, :NQ]
+        q9[:, NQ:] = 0.5 * width
+        v9[:, :NQ] = x[:N, NQ:]
+        a9[:, :NQ] = u
+        tau9, dq9, dv9, M9 = self._tau9, self._dq9, self._dv9, self._M9
+        Jw9, R9, p9 = self._Jw9, self._R9, self._p9
+        rnea_derivatives, frame_jacobian = pin.computeRNEADerivatives, pin.computeFrameJacobian
+        frame = pin.LOCAL_WORLD_ALIGNED
         for k in range(N):
-            q9 = self._set(x[k, :NQ], width)
-            self._v9[:NQ] = x[k, NQ:]
-            self._a9[:NQ] = u[k]
-            pin.computeRNEADerivatives(model, data, q9, self._v9, self._a9)
-            tau[k] = data.tau[:NQ] + self._damping * x[k, NQ:]
-            dtau[k, :, :NQ] = data.dtau_dq[:NQ, :NQ]
-            dtau[k, :, NQ:NX] = data.dtau_dv[:NQ, :NQ] + self._damping_matrix
-            M = data.M[:NQ, :NQ]  # Pinocchio fills the upper triangle
-            dtau[k, :, NX:] = np.where(self._upper, M, M.T)
-            q9 = self._set(x[k + 1, :NQ], width)
-            Jw = pin.computeFrameJacobian(model, data, q9, fid, pin.LOCAL_WORLD_ALIGNED)
+            rnea_derivatives(model, data, q9[k], v9[k], a9[k])
+            tau9[k] = data.tau
+            dq9[k] = data.dtau_dq
+            dv9[k] = data.dtau_dv
+            M9[k] = data.M  # Pinocchio fills the upper triangle
+            Jw9[k] = frame_jacobian(model, data, q9[k + 1], fid, frame)
             T = data.oMf[fid]
-            R_err = R_star_T @ T.rotation
-            e[k, :3] = T.translation - p_ref[k]
-            e[k, 3:] = pin.log3(R_err)
-            J[k, :3] = Jw[:3, :NQ]
-            J[k, 3:] = pin.Jlog3(R_err) @ T.rotation.T @ Jw[3:, :NQ]
+            R9[k] = T.rotation
+            p9[k] = T.translation
+        tau = tau9[:, :NQ] + self._damping * x[:N, NQ:]
+        dtau = np.empty((N, NQ, NX + NU))
+        dtau[:, :, :NQ] = dq9[:, :NQ, :NQ]
+        dtau[:, :, NQ:NX] = dv9[:, :NQ, :NQ] + self._damping_matrix
+        M = M9[:, :NQ, :NQ]
+        dtau[:, :, NX:] = np.where(self._upper, M, M.transpose(0, 2, 1))
+        R_err = target.rotation.T @ R9
+        e = np.empty((N, 6))
+        e[:, :3] = p9 - (target.position if ref_positions is None else ref_positions)
+        Jlog = self._Jlog
+        log3, jlog3 = pin.log3, pin.Jlog3
+        for k in range(N):
+            R_k = R_err[k]
+            e[k, 3:] = log3(R_k)
+            Jlog[k] = jlog3(R_k)
+        J = np.empty((N, 6, NQ))
+        J[:, :3] = Jw9[:, :3, :NQ]
+        J[:, 3:] = Jlog @ R9.transpose(0, 2, 1) @ Jw9[:, 3:, :NQ]
         return e, J, tau, dtau
 
     # ------------------------------------------------------------------ the tick
@@ -602,27 +654,47 @@ class TcpMpc:
         """The plan in force resampled at the new node times (the RTI warm start)."""
         if self.plan is None:
             raise ConfigError("call reset(q) before the first solve", field="plan")
-        times = t + self.config.dt * np.arange(self.N + 1, dtype=np.float64)
-        q, v, a = self.plan.sample_many(times)
-        return np.concatenate([q, v], axis=1), a[:-1]
+        q, v, a = self.plan.sample_many(t + self._node_offsets)
+        x = np.empty((self.N + 1, NX))
+        x[:, :NQ] = q
+        x[:, NQ:] = v
+        return x, a[:-1]
 
     def _check(self, w: FloatArray, x0: FloatArray, lb0: FloatArray, ub0: FloatArray) -> str:
         """Why the solution ``w`` is unusable, or "" if it is fine."""
-        if not np.all(np.isfinite(w)):
+        # w·w is finite iff every entry is finite and none is huge; only then is the test needed.
+        if not math.isfinite(float(w @ w)) and not np.all(np.isfinite(w)):
             return "non-finite solution"
         x = w[self._x_idx].reshape(-1, NX)
         u = w[self._u_idx].reshape(-1, NU)
         defect = x[1:] - x[:-1] @ self.A.T - u @ self.B.T
+        # ndarray.max() rather than np.max(..., initial=0): ≈ 2 µs less per call here.
         worst = max(
             float(np.abs(defect).max()),
             float(np.abs(x[0] - x0).max()),
-            float(np.max(x[1:] - self.x_ub, initial=0.0)),
-            float(np.max(self.x_lb - x[1:], initial=0.0)),
-            float(np.max(np.abs(u) - self.a_bound, initial=0.0)),
-            float(np.max(u[0] - ub0, initial=0.0)),
-            float(np.max(lb0 - u[0], initial=0.0)),
+            float((x[1:] - self.x_ub).max()),
+            float((self.x_lb - x[1:]).max()),
+            float((np.abs(u) - self.a_bound).max()),
+            float((u[0] - ub0).max()),
+            float((lb0 - u[0]).max()),
+            0.0,
         )
         return f"constraint violation {worst:.2e}" if worst > FEASIBILITY_TOL else ""
+
+    def _solve_qp(self) -> tuple[FloatArray, dict[str, Any]]:
+        """Run HPIPM on the loaded data: the solution (a copy) and the solver's statistics."""
+        # A fresh buffer per tick (≈ 16 µs): casadi 3.8.2's HPIPM interface needs a zeroed work
+        # vector. Re-evaluating one buffer gave wrong solutions from its second call on (seen
+        # here: x off by up to 5.9 on the second tick of a reach); a new buffer allocates a
+        # zeroed work vector, as a plain ``Function`` call does.
+        buffer, evaluate = self._qp.buffer()
+        # casadi's stubs list the byte size too; the SWIG typemap takes it from the memoryview.
+        for i, view in self._qp_args:
+            buffer.set_arg(i, view)  # type: ignore[call-arg]
+        for i, view in self._qp_res:
+            buffer.set_res(i, view)  # type: ignore[call-arg]
+        evaluate()
+        return self._sol_x.copy(), buffer.stats()
 
     def solve(
         self,
@@ -655,35 +727,40 @@ class TcpMpc:
         x_bar, u_bar = self._guess(t)
         x_bar[0, :NQ], x_bar[0, NQ:] = q, v
         x0 = x_bar[0].copy()
-        node_times = t + cfg.dt * np.arange(1, N + 1, dtype=np.float64)
+        node_times = t + self._node_offsets[1:]
         e, J, tau, dtau = self.linearize(x_bar, u_bar, target, width, target.positions(node_times))
 
-        W = np.array([cfg.w_position] * 3 + [cfg.w_orientation] * 3)
-        w_node = np.ones(N)
-        w_node[-1] = cfg.w_terminal
-        JW = J * (W[None, :, None] * w_node[:, None, None])
+        # Cost: Gauss–Newton pose blocks and gradient on nodes 1…N (the data below go straight
+        # into the arrays bound to the solver).
+        JW = J * self._pose_weights
         hq = np.einsum("nki,nkj->nij", JW, J)
-        g = np.zeros(self._n_var)
-        q_bar = x_bar[1:, :NQ]
-        gq = np.einsum("nki,nk->ni", JW, e - np.einsum("nkj,nj->nk", J, q_bar))
+        self._h_nz[self._hq_idx] = self._h_const_hq + hq.ravel()
+        gq = np.einsum("nki,nk->ni", JW, e - np.einsum("nkj,nj->nk", J, x_bar[1:, :NQ]))
         gq -= cfg.w_posture * self.posture
+        g = self._g
         g[self._gq_idx] = gq.ravel()
         g[self._ui[0] : self._ui[0] + NU] = -cfg.w_smooth * self._a_prev
+        # Torque rows C_k x_k + D_k u_k within ±τmax − (τ̄ − ∂τ/∂z z̄).
         z_bar = np.concatenate([x_bar[:-1], u_bar], axis=1)  # (N, 21)
-        tau_off = tau - np.einsum("nij,nj->ni", dtau, z_bar)
+        tau_off = (tau - np.einsum("nij,nj->ni", dtau, z_bar)).ravel()
+        self._a_nz[self._tau_idx] = self._a_const_tau + dtau.ravel()
+        self._lba[self._tau_row_idx] = self._neg_tau_bound - tau_off
+        self._uba[self._tau_row_idx] = self._pos_tau_bound - tau_off
+        # Bounds: x0 fixed, u0 within the jerk step, velocities scaled.
         u0_lb = np.maximum(self._a_prev - self.jerk_step, -self.a_bound)
         u0_ub = np.minimum(self._a_prev + self.jerk_step, self.a_bound)
         v_scale = min(max(speed, 0.05), 1.0)
-        w0 = np.empty(self._n_var)
+        lbx, ubx = self._lbx, self._ubx
+        lbx[:NX] = ubx[:NX] = x0
+        lbx[NX : NX + NU] = u0_lb
+        ubx[NX : NX + NU] = u0_ub
+        lbx[self._v_idx] = v_scale * self._v_lb
+        ubx[self._v_idx] = v_scale * self._v_ub
+        w0 = self._w0
         w0[self._x_idx] = x_bar.ravel()
         w0[self._u_idx] = u_bar.ravel()
 
-        h_dm, a_dm, lbx, ubx, lba, uba = self._qp_data(
-            hq.ravel(), dtau.ravel(), tau_off.ravel(), x0, u0_lb, u0_ub, v_scale
-        )
-        sol = self._qp(h=h_dm, g=g, a=a_dm, lbx=lbx, ubx=ubx, lba=lba, uba=uba, x0=w0)
-        w = np.asarray(sol["x"]).ravel()
-        stats = self._qp.stats()
+        w, stats = self._solve_qp()
         iterations = int(stats.get("iter_count", 0) or 0)
         problem = "" if stats.get("success", False) else str(stats.get("return_status", "failed"))
         problem = problem or self._check(w, x0, u0_lb, u0_ub)
@@ -719,6 +796,11 @@ class TcpMpc:
             solve_time=elapsed,
             iterations=iterations,
             solver_status=problem or "success",
-            position_error=float(np.linalg.norm(err[:3])),
-            orientation_error=float(np.linalg.norm(err[3:])),
+            position_error=_norm(err[:3]),
+            orientation_error=_norm(err[3:]),
         )
+
+
+def _norm(v: FloatArray) -> float:
+    # np.linalg.norm costs ≈ 2 µs of overhead on a 3-vector.
+    return math.sqrt(float(v @ v))

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import casadi as ca
 import numpy as np
 import pinocchio as pin
 import pytest
@@ -150,15 +151,13 @@ def test_solver_failure_shifts_then_holds():
     mpc.reset(Q_READY)
     good = mpc.solve(0.0, Q_READY, np.zeros(NQ), target)
     assert good.status is MpcStatus.OK
-    real_qp = mpc._qp
+    real_solve = mpc._solve_qp
 
-    def broken(**kwargs):
-        sol = real_qp(**kwargs)
-        sol["x"] = sol["x"] * np.nan
-        return sol
+    def broken():
+        w, stats = real_solve()  # the solver reports success ...
+        return w * np.nan, stats  # ... but hands back garbage
 
-    broken.stats = real_qp.stats  # type: ignore[attr-defined]  (the solver reported success)
-    mpc._qp = broken
+    mpc._solve_qp = broken  # type: ignore[method-assign]
     statuses = []
     for k in range(1, 5):
         r = mpc.solve(0.01 * k, Q_READY, np.zeros(NQ), target)
@@ -242,3 +241,33 @@ def test_mpc_reaches_random_poses_in_mujoco():
     world.close()
     assert worst_p <= 0.002, f"worst position error {worst_p * 1e3:.2f} mm"
     assert np.degrees(worst_r) <= 1.0, f"worst orientation error {np.degrees(worst_r):.2f}°"
+
+
+def test_buffered_qp_equals_a_plain_casadi_call(mpc):
+    """Tick after tick, HPIPM through the zero-copy buffer returns what a plain call returns.
+
+    The tick hands HPIPM its data through ``casadi.Function.buffer()``; one buffer re-used
+    across ticks gave wrong solutions from its second call on (casadi 3.8.2), so this compares
+    every tick of a reach with an ordinary ``Function`` call on the same data.
+    """
+    rng = np.random.default_rng(5)
+    target, _ = _target_near(mpc, rng)
+    mpc.reset(Q_READY)
+    q, v = Q_READY.copy(), np.zeros(NQ)
+    data = {
+        "h": mpc._h_nz,
+        "g": mpc._g,
+        "a": mpc._a_nz,
+        "lba": mpc._lba,
+        "uba": mpc._uba,
+        "lbx": mpc._lbx,
+        "ubx": mpc._ubx,
+        "x0": mpc._w0,
+    }
+    for k in range(5):
+        result = mpc.solve(0.01 * k, q, v, target)
+        assert result.status is MpcStatus.OK, result.solver_status
+        args = {name: ca.DM(mpc._qp.sparsity_in(name), arr.tolist()) for name, arr in data.items()}
+        plain = np.asarray(mpc._qp(**args)["x"]).ravel()
+        np.testing.assert_allclose(mpc._sol_x, plain, rtol=0, atol=1e-12)
+        q, v, _ = result.plan.sample(0.01 * (k + 1))
