@@ -8,7 +8,8 @@ One :meth:`ArmController.step` per physics step, in one of two modes:
   feed-forward.
 * **Joint-path mode** (:meth:`ArmController.follow`): the impedance tracks a Ruckig-timed,
   collision-checked joint path (the planner's transport paths), also with RNEA feed-forward.
- The command then passes a torque
+
+The reference acceleration is jerk-limited step to step, and the command then passes a torque
 rate limiter — libfranka's ``limitRate`` does the same on the real robot — so that the commanded
 torque never changes faster than τ̇max, and a final clip to τmax.
 """
@@ -90,7 +91,7 @@ class ArmController:
         self._step = 0
         self._path: JointPath | None = None
         self._path_t0 = 0.0
-        #: The joint reference (q, q̇, q̈) of the last step: what the drives were asked to do.
+        #: The joint reference (positions, velocities, accelerations) of the last step.
         self.reference: tuple[FloatArray, FloatArray, FloatArray] | None = None
         self._a_prev: FloatArray | None = None
         self._jerk_step = 0.9 * self.limits.j_max * physics_dt

@@ -10,16 +10,16 @@ Checked, per joint unless noted (limits from :data:`~adaptarm.models.limits.PAND
 ==============  =========================================================================
 kind            check
 ==============  =========================================================================
-position        q inside [q_min + margin, q_max − margin]
-velocity        |q̇| ≤ q̇max
-acceleration    |q̈| ≤ q̈max; q̈ is given, or the difference of successive q̇ over their Δt
-jerk            |q⃛| ≤ q⃛max, the difference of successive q̈ over their Δt
-torque          |τ| ≤ τmax
-torque_rate     |τ̇| ≤ τ̇max (1000 N·m/s), the difference of successive τ over their Δt
-tcp_speed       ‖v_TCP‖ ≤ 1.7 m/s (Pinocchio: the TCP frame's linear velocity J(q) q̇)
-workspace       the TCP inside a box (above the table: z ≥ −5 mm) and a radius about the base
-grip_force      squeeze force ≤ the hand's rating and ≤ the held object's crush limit
-nonfinite       a NaN or Inf anywhere in a checked signal
+position        ``q inside [q_min + margin, q_max − margin]``
+velocity        ``|q̇| ≤ q̇max``
+acceleration    ``|q̈| ≤ q̈max; q̈ is given, or the difference of successive q̇ over their Δt``
+jerk            ``|q⃛| ≤ q⃛max, the difference of successive q̈ over their Δt``
+torque          ``|τ| ≤ τmax``
+torque_rate     ``|τ̇| ≤ τ̇max (1000 N·m/s), the difference of successive τ over their Δt``
+tcp_speed       ``‖v_TCP‖ ≤ 1.7 m/s (Pinocchio: the TCP frame's linear velocity J(q) q̇)``
+workspace       ``the TCP inside a box (above the table: z ≥ −5 mm) and a radius about the base``
+grip_force      ``squeeze force ≤ the hand's rating and ≤ the held object's crush limit``
+nonfinite       ``a NaN or Inf anywhere in a checked signal``
 ==============  =========================================================================
 
 Differences use the time stamps of successive calls of the same stream (the control period when

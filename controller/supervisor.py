@@ -167,7 +167,7 @@ class SceneEstimate(Protocol):
 class Perceiver(Protocol):
     """The perception facade the supervisor uses (:class:`adaptarm.perception.Perception`)."""
 
-    def perceive(self, frame: Frame, q: FloatArray) -> SceneEstimate:
+    def perceive(self, frame: Frame, q: FloatArray, gripper_width: float = 0.08) -> SceneEstimate:
         """Detect, classify, locate and track the objects in one frame."""
         ...
 
@@ -666,8 +666,8 @@ class Supervisor:
         io = self._io
         assert io is not None
         frame = io.render(camera, self.config.camera_width, self.config.camera_height)
-        q = io.sensors().q
-        result = self.perception.perceive(frame, q)
+        s = io.sensors()
+        result = self.perception.perceive(frame, s.q, s.gripper_width)
         yield from self._advance(self.config.perception_delay)
         return frame, result
 
@@ -839,8 +839,21 @@ class Supervisor:
                     self._report_scene(scene.reason)
                     break
                 self._record(Phase.RECOGNISE, True)
-                candidates = []
                 q_now = io.sensors().q
+                for est in getattr(scene, "uncertain", []):
+                    if self._in_bin(est) or any(
+                        np.linalg.norm(np.asarray(est.position)[:2] - p[:2]) < 0.03 for p in handled
+                    ):
+                        continue
+                    reason = getattr(getattr(est, "estimate", est), "reason", "") or "uncertain"
+                    self._report(
+                        est,
+                        "not_perceivable",
+                        f"{_label(est)}: perception is not confident enough to act "
+                        f"(confidence {est.confidence:.2f}, {reason}); not attempted",
+                    )
+                    handled.append(np.asarray(est.position))
+                candidates = []
                 for est in scene.objects:
                     if self._in_bin(est) or any(
                         np.linalg.norm(np.asarray(est.position)[:2] - p[:2]) < 0.03 for p in handled
@@ -1050,9 +1063,19 @@ class Supervisor:
         return bool(float(np.min(s.finger_forces)) > self.config.slip_ratio * force)
 
     def _nearest(self, scene: Any, est: Any, radius: float) -> Any:
+        """The perceived object most likely to be ``est`` again: same class, within ``radius``.
+
+        The overhead tracker's identity decides when both carry one; otherwise the nearest
+        object of the same shape and material within ``radius`` [m] (another class nearby is
+        another object, not a misclassification).
+        """
+        if getattr(est, "track_id", -1) >= 0:
+            same = [o for o in scene.objects if getattr(o, "track_id", -1) == est.track_id]
+            if same:
+                return same[0]
         best, dist = None, radius
         for other in scene.objects:
-            if other.material != est.material and other.confidence > 0.9 and est.confidence > 0.9:
+            if other.material != est.material or other.shape != est.shape:
                 continue
             d = float(np.linalg.norm(np.asarray(other.position)[:2] - np.asarray(est.position)[:2]))
             if d < dist:
@@ -1106,7 +1129,7 @@ class Supervisor:
             # looks straight down at it.
             _, scene = yield from self._perceive(C.WRIST_CAMERA)
             if scene.ok:
-                seen = self._nearest(scene, est, 0.15)
+                seen = self._nearest(scene, est, 0.05)
                 if seen is not None:
                     shift = np.asarray(seen.position)[:2] - np.asarray(est.position)[:2]
                     moved = float(np.linalg.norm(shift))

@@ -528,9 +528,9 @@ def open_viewer(world: Any) -> Any:
 
 
 def _default_perception(world: Any) -> Any:
-    from adaptarm.perception import Perception
+    from adaptarm.controller.perceiver import VisionPerceiver
 
-    return Perception(world.scenario)
+    return VisionPerceiver(world.scenario)
 
 
 def run(

@@ -56,7 +56,7 @@ class OraclePerception:
     def reset(self) -> None:
         """Nothing to forget."""
 
-    def perceive(self, frame: Any, q: np.ndarray) -> OracleScene:
+    def perceive(self, frame: Any, q: np.ndarray, gripper_width: float = 0.08) -> OracleScene:
         """Every object on the table (not in a bin, not held, not dropped) from the truth."""
         objects = []
         for k, (state, spec) in enumerate(
