@@ -1,7 +1,7 @@
 # adaptarm: two commands for a person (`make demo`, `make test`), a few more for developers.
 # Works on a fresh Debian machine that has only python3 (3.11) and make; CI runs `make test` as root.
 #
-#   make demo        build the venv, check Mesa EGL, run the demo into runs/demo
+#   make demo        build the venv, check Mesa EGL, sort the default scenario into runs/demo
 #   make test        lint (ruff, mypy), pytest (without the `expensive` marker), docs
 #   make lint | docs | docs-serve | sysdeps | venv | lock | clean | distclean
 
@@ -90,8 +90,8 @@ lock:
 # --- the two commands ---------------------------------------------------------------------------
 
 demo: sysdeps links
-	$(BIN)/adaptarm demo --out runs/demo
-	@echo "Demo output: $(CURDIR)/runs/demo"
+	$(BIN)/adaptarm run --scenario default --episodes 1 --seed 0 --out runs/demo
+	@echo "Demo report: $(CURDIR)/runs/demo/report.html"
 
 test: sysdeps links
 	$(run_lint)

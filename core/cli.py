@@ -68,7 +68,9 @@ def _cmd_run(args: argparse.Namespace) -> int:
     from tqdm import tqdm
 
     from adaptarm.api import run
+    from adaptarm.sim.scenario import load_scenario
 
+    scenario = load_scenario(args.scenario)  # a bad name or file fails here, before any output
     out = Path(args.out)
     bar = tqdm(total=args.episodes, unit="episode", desc=f"{args.scenario} ({args.controller})")
 
@@ -80,7 +82,7 @@ def _cmd_run(args: argparse.Namespace) -> int:
 
     try:
         result = run(
-            args.scenario,
+            scenario,
             episodes=args.episodes,
             seed=args.seed,
             controller=args.controller,

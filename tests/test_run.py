@@ -1,0 +1,24 @@
+"""End to end with the camera: one default episode, perception in the loop, graded by truth."""
+
+from __future__ import annotations
+
+import json
+
+from adaptarm.api import run
+
+
+def test_default_episode_with_camera_perception(tmp_path):
+    """With the real perception most objects reach their bins, safely.
+
+    Nothing is crushed or dropped, no limit is violated, and the run's files are written.
+    """
+    result = run("default", episodes=1, seed=0, out=tmp_path)
+    record = result.episodes_detail[0]
+    assert record.error is None
+    assert record.delivered >= 4, result.infeasible
+    assert result.damaged_objects == 0
+    assert result.dropped_objects == 0
+    assert result.safety_violations == 0, result.safety_by_kind
+    metrics = json.loads((tmp_path / "metrics.json").read_text())
+    assert metrics["episodes"] == 1
+    assert (tmp_path / "report.html").exists()
