@@ -720,6 +720,18 @@ class Supervisor:
             )
         return None
 
+    def _out_of_reach(self, est: Any, q_now: FloatArray) -> str | None:
+        """A message if no top grasp can reach the object's position, whatever its class."""
+        T = np.eye(4)
+        T[:3, :3] = self.arm.mpc.tcp_pose(q_now).rotation
+        T[:3, 3] = np.asarray(est.position)
+        try:
+            self._ik(T, q_now)
+        except NoSolutionFound as err:
+            dist = float(np.linalg.norm(T[:3, 3] - np.array([0.0, 0.0, 0.333])))
+            return f"{_label(est)}: {dist:.2f} m from the shoulder, not reachable ({err})"
+        return None
+
     def _plan_grasp(self, est: Any, q_now: FloatArray, alternative: bool = False) -> Grasp:
         """The grasp whose open fingers clear the other perceived objects best.
 
@@ -846,12 +858,17 @@ class Supervisor:
                     ):
                         continue
                     reason = getattr(getattr(est, "estimate", est), "reason", "") or "uncertain"
-                    self._report(
-                        est,
-                        "not_perceivable",
-                        f"{_label(est)}: perception is not confident enough to act "
-                        f"(confidence {est.confidence:.2f}, {reason}); not attempted",
-                    )
+                    far = self._out_of_reach(est, q_now)
+                    if far is not None:
+                        # Out of reach whatever it is: the more useful report.
+                        self._report(est, "out_of_reach", far)
+                    else:
+                        self._report(
+                            est,
+                            "not_perceivable",
+                            f"{_label(est)}: perception is not confident enough to act "
+                            f"(confidence {est.confidence:.2f}, {reason}); not attempted",
+                        )
                     handled.append(np.asarray(est.position))
                 candidates = []
                 for est in scene.objects:
