@@ -51,6 +51,7 @@ from adaptarm.controller.grasp import (
     finger_clearance,
     object_height,
     plan_top_grasp,
+    top_grasp_rotation,
 )
 from adaptarm.controller.grip import (
     GripConfig,
@@ -723,7 +724,7 @@ class Supervisor:
     def _out_of_reach(self, est: Any, q_now: FloatArray) -> str | None:
         """A message if no top grasp can reach the object's position, whatever its class."""
         T = np.eye(4)
-        T[:3, :3] = self.arm.mpc.tcp_pose(q_now).rotation
+        T[:3, :3] = top_grasp_rotation(closing_yaw_of(self.arm.mpc.tcp_pose(q_now).rotation))
         T[:3, 3] = np.asarray(est.position)
         try:
             self._ik(T, q_now)
