@@ -495,6 +495,8 @@ class Supervisor:
         self._held_crush = math.inf
         self._slot = {b.name: 0 for b in scenario.bins}
         self._last_place = np.eye(4)
+        self._abandon = False
+        self._put_back: Grasp | None = None
         self._neighbours: list[Neighbour] = []
         self._q_lo = np.asarray(self.limits.q_min)
         self._q_hi = np.asarray(self.limits.q_max)
@@ -966,9 +968,12 @@ class Supervisor:
         for attempt in range(self.config.max_attempts):
             self._enter(Phase.GRASP, object=label, attempt=attempt)
             alternative = attempt > 0 or self.reanalysing(Phase.GRASP)
+            self._abandon = False
             grasp = yield from self._grasp(est, alternative)
             self._record(Phase.GRASP, grasp is not None)
             if grasp is None:
+                if self._abandon:
+                    return None  # reported infeasible during the attempt (weighed too heavy)
                 # Retreat and look again from the view pose before the next attempt.
                 yield from self._retreat_open()
                 yield from self._joint_move(Q_VIEW)
@@ -978,14 +983,19 @@ class Supervisor:
                     if seen is None:
                         break
                     est = seen
+                    self._target = est
                     self._neighbours = neighbours_of(scene.objects, est)
                 continue
             self._enter(Phase.TRANSPORT, object=label, bin=bin_spec.name)
+            self._target = None  # carried: no longer a target to track on the table
             carried = yield from self._transport(est, grasp, bin_spec)
             self._record(Phase.TRANSPORT, carried)
             if not carried:
                 self._outcome.failed.append(label)
-                yield from self._retreat_open()
+                if self._put_back is not None:
+                    yield from self._put_back_down()
+                else:
+                    yield from self._retreat_open()
                 return None
             self._enter(Phase.DELIVERY, object=label, bin=bin_spec.name)
             yield from self._release()
@@ -1062,6 +1072,7 @@ class Supervisor:
                 )
                 yield from self._line(grasp.T_grasp, self.config.descent_speed)
                 yield from self._retreat_open()
+                self._abandon = True  # reported: no retry
                 return None
         self._event("grasped", force=force, width=s.gripper_width)
         return grasp
@@ -1210,6 +1221,7 @@ class Supervisor:
         T_above = T_place.copy()
         T_above[2, 3] = T_place[2, 3] + bin_spec.size[2] + self.config.above_bin
         self._last_place = T_place
+        self._put_back = grasp  # until a path exists, a failure sets the object down again
         try:
             q_above = self._ik(T_above, s.q)
         except NoSolutionFound as err:
@@ -1221,14 +1233,54 @@ class Supervisor:
             return False
         self.checker.attach(est.shape, est.size, object_name=None)
         try:
-            yield from self._joint_move(q_above)
+            plan = self.planner.plan(s.q, q_above)
         except InfeasibleTask as err:
             self._report(est, err.code, f"{_label(est)}: {err}")
             return False
         finally:
             self.checker.detach()
+        self._put_back = None
+        speed = self.config.transport_speed * self._speed()
+        path = self.planner.time_plan(plan, speed=speed)
+        for _ in range(4):
+            peak = self._peak_tcp_speed(path, s.gripper_width)
+            if peak <= self.config.tcp_speed_max:
+                break
+            speed *= 0.9 * self.config.tcp_speed_max / peak
+            path = self.planner.time_plan(plan, speed=speed)
+        self.arm.follow(path, io.time)
+        raised = False
+        while self.arm.mode == "path":
+            yield from self._advance(self.config.decision_period, lambda: self.arm.mode != "path")
+            s = io.sensors()
+            if s.gripper_width < 0.003:
+                self._event("object_lost", stage="transport")
+                return False
+            if not raised and s.fingers_valid and self._slipping(s):
+                # Slip: squeeze harder, within the crush and hand limits (once per transport).
+                stronger = min(
+                    1.5 * self._grip.force, 0.9 * self._held_crush, self.limits.gripper_force_max
+                )
+                if stronger > self._grip.force:
+                    self._set_grip(
+                        GripperCommand(width=0.0, force=stronger, speed=0.1), squeeze=True
+                    )
+                    self._event("slip", force=stronger)
+                raised = True
         s = io.sensors()
         return self._holding(s, self._grip.force)
+
+    def _slipping(self, s: SensorReadings) -> bool:
+        """Finger forces well below the squeeze command: the object is sliding in the pads."""
+        return bool(float(np.min(s.finger_forces)) < self.config.slip_ratio * self._grip.force)
+
+    def _put_back_down(self) -> Step[None]:
+        """Set a held object down where it was grasped, open and retreat."""
+        grasp = self._put_back
+        self._put_back = None
+        if grasp is not None:
+            yield from self._line(grasp.T_grasp, self.config.descent_speed, tolerance=0.004)
+        yield from self._retreat_open()
 
     # ------------------------------------------------------------------ phase 4
     def _release(self) -> Step[None]:

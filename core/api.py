@@ -34,6 +34,7 @@ CONTROLLERS = ("mpc", "mpc+rl")
 #: The files a run writes into its folder.
 RUN_FILES = (
     "config.toml",
+    "scenario.toml",
     "events.jsonl",
     "metrics.json",
     "report.html",
@@ -275,6 +276,8 @@ class Session:
         text += tomli_w.dumps({"run": run}) + "\n# --- scenario ---\n"
         text += dump_scenario(self.scenario)
         atomic_write_text(self.out / "config.toml", text)
+        # The scenario alone, loadable again: `adaptarm run --scenario <out>/scenario.toml`.
+        atomic_write_text(self.out / "scenario.toml", dump_scenario(self.scenario))
 
     def run_episode(self, k: int) -> EpisodeRecord:
         """Play and grade episode ``k`` (seed ``seed + k``)."""
