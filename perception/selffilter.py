@@ -147,19 +147,31 @@ class RobotSelfFilter:
         self, points: npt.ArrayLike, q: npt.ArrayLike, gripper_width: float = 0.08
     ) -> BoolArray:
         """Which world points (N, 3) [m] lie on the robot at configuration ``q``."""
-        p = np.asarray(points, dtype=np.float64)
+        p = np.asarray(points, dtype=np.float32)
         out = np.zeros(len(p), dtype=bool)
         if not len(p):
             return out
+        # Column arrays and float32: the test runs on tens of thousands of points per frame.
+        x, y, z = (np.ascontiguousarray(p[:, i]) for i in range(3))
+        todo = np.arange(len(p))
         for cap in self.capsules(q, gripper_width):
+            if not len(todo):
+                break
             lo = np.minimum(cap.a, cap.b) - cap.radius
             hi = np.maximum(cap.a, cap.b) + cap.radius
-            near = np.all((p >= lo) & (p <= hi), axis=1)  # cheap bounding-box pre-test
+            xt, yt, zt = x[todo], y[todo], z[todo]
+            near = (
+                (xt >= lo[0]) & (xt <= hi[0]) & (yt >= lo[1]) & (yt <= hi[1]) & (zt >= lo[2])
+            ) & (zt <= hi[2])
             if not near.any():
                 continue
-            idx = np.flatnonzero(near)
-            d = cap.b - cap.a
-            t = np.clip((p[idx] - cap.a) @ d / max(float(d @ d), 1e-12), 0.0, 1.0)
-            dist = np.linalg.norm(p[idx] - (cap.a + t[:, None] * d), axis=1)
-            out[idx[dist <= cap.radius]] = True
+            idx = todo[near]
+            a = cap.a.astype(np.float32)
+            d = (cap.b - cap.a).astype(np.float32)
+            rel = p[idx] - a
+            t = np.clip(rel @ d / max(float(d @ d), 1e-12), 0.0, 1.0)
+            off = rel - t[:, None] * d
+            inside = np.einsum("ij,ij->i", off, off) <= cap.radius**2
+            out[idx[inside]] = True
+            todo = todo[~out[todo]]
         return out

@@ -1,0 +1,300 @@
+"""Perception: detections match the truth, moved objects are re-found, dropouts are refused.
+
+Also: an empty table gives nothing, placements are checked, and the shipped classifier weights
+load safely and answer deterministically.
+"""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import math
+
+import mujoco
+import numpy as np
+import pytest
+import torch
+
+from adaptarm.errors import ConfigError, PerceptionError
+from adaptarm.models.robot import Q_READY, Q_VIEW
+from adaptarm.perception.camera import RayGrid
+from adaptarm.perception.cellmap import CellMap
+from adaptarm.perception.classifier import Classifier, classifier_inputs
+from adaptarm.perception.dataset import (
+    match_detections,
+    normal_lighting,
+    random_scenario,
+    shape_class,
+)
+from adaptarm.perception.pipeline import CannotPerceive, Perception, PerceptionConfig
+from adaptarm.perception.pose import estimate_pose
+from adaptarm.perception.segmentation import DetectionConfig, Detector
+from adaptarm.perception.tracking import Tracker, TrackerConfig
+from adaptarm.perception.verify import PlacementVerifier
+from adaptarm.sim.scenario import Scenario, load_scenario
+from adaptarm.sim.world import World
+
+torch.set_num_threads(1)
+
+
+@pytest.fixture(scope="module")
+def classifier() -> Classifier:
+    return Classifier.load()
+
+
+@pytest.fixture(scope="module")
+def default_world():
+    world = World(load_scenario("default"), seed=0)
+    yield world
+    world.close()
+
+
+def _move(
+    world: World,
+    k: int,
+    xy: tuple[float, float],
+    z: float | None = None,
+    quat: np.ndarray | None = None,
+) -> None:
+    adr = world.index.object_qpos[k]
+    world.data.qpos[adr : adr + 2] = xy
+    if z is not None:
+        world.data.qpos[adr + 2] = z
+    if quat is not None:
+        world.data.qpos[adr + 3 : adr + 7] = quat
+    mujoco.mj_forward(world.model, world.data)
+
+
+@pytest.mark.parametrize(
+    "name, seed", [("default", 1), ("cluttered", 2), ("random", 3), ("random", 4)]
+)
+def test_detections_match_ground_truth(name: str, seed: int, classifier: Classifier) -> None:
+    """Every object is detected once, nothing else is, each classified and within 1 cm.
+
+    A detection matches an object at mask IoU ≥ 0.5 with the simulator's segmentation (used
+    only to grade).
+    """
+    if name == "random":
+        scenario = random_scenario(np.random.default_rng(10_000 + seed), lighting=normal_lighting())
+    else:
+        scenario = load_scenario(name)
+    with World(scenario, seed=seed) as world:
+        world.reset(seed=seed, q=Q_VIEW)
+        frame = world.render("overhead", 640, 480)
+        truth = world.segmentation("overhead", 640, 480)
+        objects = world.active_scenario.objects
+        poses = world.truth()
+    perception = Perception.from_scenario(scenario, classifier=classifier)
+    obs = perception.perceive(frame, Q_VIEW)
+    found = obs.all
+    labels = obs.segmentation.labels
+    matches = match_detections(labels, truth, len(objects))
+    assert len(matches) == len(objects) == len(found)
+    by_detection = {id(e.detection): e for e in found}
+    for m in matches:
+        est = by_detection[id(obs.segmentation.detections[m.detection])]
+        assert est.shape_class == shape_class(objects[m.object])
+        assert np.linalg.norm(est.position - poses[m.object].position) < 0.01
+
+
+@pytest.mark.parametrize("q", [Q_VIEW, Q_READY], ids=["q_view", "q_ready"])
+def test_empty_table_gives_no_detections(q: np.ndarray, classifier: Classifier) -> None:
+    """With no objects nothing is detected: not the bins, the obstacles or the robot's body.
+
+    The robot is removed by the self-filter, whatever the arm's configuration.
+    """
+    scenario = dataclasses.replace(load_scenario("cluttered"), objects=())
+    with World(scenario, seed=0) as world:
+        world.reset(seed=0, q=q)
+        frame = world.render("overhead", 640, 480)
+    obs = Perception.from_scenario(scenario, classifier=classifier).perceive(frame, q)
+    assert obs.all == []
+
+
+def test_blacked_out_frame_cannot_perceive(default_world: World, classifier: Classifier) -> None:
+    """A black, depthless or too dark frame raises CannotPerceive with the reason."""
+    default_world.reset(seed=0, q=Q_VIEW)
+    frame = default_world.render("overhead", 640, 480)
+    perception = Perception.from_scenario(default_world.scenario, classifier=classifier)
+    black = dataclasses.replace(frame, rgb=np.zeros_like(frame.rgb))
+    with pytest.raises(CannotPerceive, match="camera dropout") as info:
+        perception.perceive(black, Q_VIEW)
+    assert info.value.reason == "camera_dropout"
+    no_depth = dataclasses.replace(frame, depth=np.full_like(frame.depth, np.nan))
+    with pytest.raises(PerceptionError, match="depth dropout"):
+        perception.perceive(no_depth, Q_VIEW)
+    dark = dataclasses.replace(frame, rgb=(frame.rgb // 50).astype(np.uint8) + 2)
+    with pytest.raises(CannotPerceive, match="too dark") as info:
+        perception.perceive(dark, Q_VIEW)
+    assert info.value.reason == "too_dark"
+
+
+def test_moved_object_redetected_in_one_frame(default_world: World, classifier: Classifier) -> None:
+    """An object moved 9 cm between two frames is found at its new place in the next frame.
+
+    Its track keeps its id, jumps there, and is flagged as moved until acknowledged.
+    """
+    world = default_world
+    world.reset(seed=0, q=Q_VIEW)
+    perception = Perception.from_scenario(world.scenario, classifier=classifier)
+    tracker = Tracker()
+    obs = perception.perceive(world.render("overhead", 640, 480), Q_VIEW)
+    tracks = tracker.update(obs.objects, obs.time)
+    k = [o.name for o in world.active_scenario.objects].index("wood_block")
+    start = world.truth()[k].position
+    track = min(tracks, key=lambda t: np.linalg.norm(t.position - start))
+    assert not track.moved
+    target = (start[0] + 0.07, start[1] + 0.055)
+    _move(world, k, target)
+    obs = perception.perceive(world.render("overhead", 640, 480), Q_VIEW)
+    tracker.update(obs.objects, obs.time + 0.1)
+    moved = next(t for t in tracker.tracks if t.id == track.id)
+    assert moved.moved and moved.jumped
+    assert np.linalg.norm(moved.position - world.truth()[k].position) < 0.005
+    assert [t.id for t in tracker.moved()] == [track.id]
+    tracker.acknowledge(track.id)
+    assert tracker.moved() == []
+
+
+def test_kalman_tracks_a_constant_velocity() -> None:
+    """The filter's velocity converges to a 3 cm/s slide; "moved" is flagged after 1 cm."""
+    from adaptarm.perception.pipeline import ObjectEstimate
+
+    def est(t: float) -> ObjectEstimate:
+        p = np.array([0.5 + 0.03 * t, -0.1, 0.025])
+        return ObjectEstimate(
+            detection=None,
+            shape="box",
+            lying=False,
+            shape_class="box",  # type: ignore[arg-type]
+            material="wood",
+            shape_probability=1.0,
+            material_probability=1.0,
+            confidence=1.0,
+            position=p,
+            yaw=0.0,
+            size=(0.05, 0.05, 0.05),
+            reason="",
+            time=t,
+        )
+
+    tracker = Tracker(TrackerConfig(moved_threshold=0.01))
+    flags = []
+    for i in range(40):
+        t = 0.05 * i
+        tracker.update([est(t)], t)
+        flags.append(tracker.tracks[0].moved)
+    assert len(tracker.tracks) == 1
+    np.testing.assert_allclose(tracker.tracks[0].velocity, [0.03, 0.0], atol=2e-3)
+    first = flags.index(True)
+    assert 0.01 < 0.03 * 0.05 * first < 0.0125
+
+
+def test_pose_of_a_synthetic_box_and_sphere() -> None:
+    """From sampled box and sphere surfaces the pose has the true centre, yaw and size."""
+    rng = np.random.default_rng(0)
+    yaw = 0.4
+    c, s = math.cos(yaw), math.sin(yaw)
+    R = np.array([[c, -s], [s, c]])
+    u = rng.uniform(-0.03, 0.03, 4000)
+    v = rng.uniform(-0.02, 0.02, 4000)
+    top = np.column_stack([np.column_stack([u, v]) @ R.T + [0.5, 0.1], np.full(4000, 0.05)])
+    side = np.column_stack(
+        [
+            np.column_stack([np.full(500, 0.03), rng.uniform(-0.02, 0.02, 500)]) @ R.T + [0.5, 0.1],
+            rng.uniform(0.005, 0.05, 500),
+        ]
+    )
+    pose = estimate_pose(np.vstack([top, side]), "box")
+    np.testing.assert_allclose(pose.position, [0.5, 0.1, 0.025], atol=1e-3)
+    assert abs(((pose.yaw - yaw + math.pi / 2) % math.pi) - math.pi / 2) < 0.01
+    np.testing.assert_allclose(pose.size, [0.06, 0.04, 0.05], atol=1e-3)
+    d = rng.normal(size=(3000, 3))
+    d[:, 2] = np.abs(d[:, 2])
+    d /= np.linalg.norm(d, axis=1, keepdims=True)
+    sphere = np.array([0.4, -0.2, 0.03]) + 0.03 * d
+    pose = estimate_pose(sphere[sphere[:, 2] > 0.005], "sphere")
+    np.testing.assert_allclose(pose.position, [0.4, -0.2, 0.03], atol=1e-3)
+    assert math.isnan(pose.yaw)
+    with pytest.raises(PerceptionError, match="unknown shape class"):
+        estimate_pose(sphere, "cone")
+    with pytest.raises(PerceptionError, match="at least 5 points"):
+        estimate_pose(sphere[:3], "sphere")
+
+
+def test_weights_load_safely_and_answer_deterministically(default_world: World, tmp_path) -> None:
+    """The weights load with weights_only=True and two loads answer identically.
+
+    A file holding a pickled object is refused.
+    """
+    default_world.reset(seed=0, q=Q_VIEW)
+    frame = default_world.render("overhead", 640, 480)
+    seg = Detector(CellMap.from_scenario(default_world.scenario)).detect(
+        frame, RayGrid(frame.camera), Q_VIEW
+    )
+    crops, scalars = classifier_inputs(frame.rgb, frame.depth, frame.camera.K[0, 0], seg)
+    a = Classifier.load().predict(crops, scalars)
+    b = Classifier.load().predict(crops, scalars)
+    assert len(a) == len(seg.detections) > 0
+    for pa, pb in zip(a, b, strict=True):
+        np.testing.assert_array_equal(pa.shape, pb.shape)
+        np.testing.assert_array_equal(pa.material, pb.material)
+    evil = tmp_path / "evil.pt"
+    torch.save({"format": 1, "payload": argparse.Namespace(run="code")}, evil)
+    with pytest.raises(PerceptionError, match="safely"):
+        Classifier.load(evil)
+    with pytest.raises(PerceptionError, match="retrain"):
+        Classifier.load(tmp_path / "missing.pt")
+
+
+def test_placement_verification(classifier: Classifier) -> None:
+    """A correct placement passes; a wrong bin or a fallen cylinder fails, with the reason.
+
+    The object is put in the bin that accepts its material as it was picked, then in another
+    bin ("wrong_bin"), then lying in its bin (not upright).
+    """
+    scenario = load_scenario("default")
+    with World(scenario, seed=0) as world:
+        world.reset(seed=0, q=Q_VIEW, randomize=False)
+        perception = Perception.from_scenario(scenario, classifier=classifier)
+        verifier = PlacementVerifier(perception)
+        obs = perception.perceive(world.render("overhead", 640, 480), Q_VIEW)
+        names = [o.name for o in scenario.objects]
+        k = names.index("metal_cylinder")
+        picked = min(
+            obs.all, key=lambda e: np.linalg.norm(e.position - world.truth()[k].position)
+        )
+        assert picked.material == "metal" and picked.shape_class == "cylinder"
+        bins = {b.name: b for b in scenario.bins}
+        floor = bins["bin_metal"].wall
+        _move(world, k, bins["bin_metal"].position, z=floor + 0.04)
+        check = verifier.verify(world.render("overhead", 640, 480), Q_VIEW, picked)
+        assert check.ok, check.reasons
+        assert check.bin == "bin_metal"
+        _move(world, k, bins["bin_plastic"].position)
+        check = verifier.verify(world.render("overhead", 640, 480), Q_VIEW, picked)
+        assert not check.ok and check.reasons[0] == "wrong_bin"
+        lying = np.array([math.cos(math.pi / 4), 0.0, math.sin(math.pi / 4), 0.0])
+        _move(world, k, bins["bin_metal"].position, z=floor + 0.025, quat=lying)
+        check = verifier.verify(world.render("overhead", 640, 480), Q_VIEW, picked)
+        assert check.in_right_bin and not check.upright and not check.ok
+
+
+def test_configs_reject_bad_values() -> None:
+    """Config objects name the bad field and the allowed range."""
+    with pytest.raises(ConfigError, match="min_height must be positive"):
+        DetectionConfig(min_height=-0.01)
+    with pytest.raises(ConfigError, match="min_core_px"):
+        DetectionConfig(min_core_px=0)
+    with pytest.raises(ConfigError, match=r"min_confidence must be in \[0, 1\]"):
+        PerceptionConfig(min_confidence=1.5)
+    with pytest.raises(ConfigError, match="gate must be positive"):
+        TrackerConfig(gate=0.0)
+
+
+def test_empty_scenario_cell_map_has_table_only() -> None:
+    """A scenario without bins or obstacles gives a cell map with the table only."""
+    cell = CellMap.from_scenario(Scenario(name="bare"))
+    assert cell.fixtures == () and cell.bins == ()
+    with pytest.raises(KeyError, match="no bin"):
+        cell.bin("bin_metal")
