@@ -261,9 +261,7 @@ def test_placement_verification(classifier: Classifier) -> None:
         obs = perception.perceive(world.render("overhead", 640, 480), Q_VIEW)
         names = [o.name for o in scenario.objects]
         k = names.index("metal_cylinder")
-        picked = min(
-            obs.all, key=lambda e: np.linalg.norm(e.position - world.truth()[k].position)
-        )
+        picked = min(obs.all, key=lambda e: np.linalg.norm(e.position - world.truth()[k].position))
         assert picked.material == "metal" and picked.shape_class == "cylinder"
         bins = {b.name: b for b in scenario.bins}
         floor = bins["bin_metal"].wall

@@ -37,8 +37,10 @@ perception = Perception.from_scenario(scenario)
 perception.perceive(frame, Q_VIEW)  # warm-up (first call builds the camera's rays)
 t0 = time.perf_counter()
 obs = perception.perceive(frame, Q_VIEW)
-print(f"{len(obs.objects)} objects perceived, {len(obs.uncertain)} uncertain, "
-      f"in {(time.perf_counter() - t0) * 1e3:.1f} ms")
+print(
+    f"{len(obs.objects)} objects perceived, {len(obs.uncertain)} uncertain, "
+    f"in {(time.perf_counter() - t0) * 1e3:.1f} ms"
+)
 
 # %%
 # The pipeline, stage by stage
@@ -68,8 +70,13 @@ for est in obs.all:
     u, v = frame.camera.project(est.position)
     colour = "lime" if est in obs.objects else "red"
     axes[3].plot(u - x0, v - y0, "+", color=colour, markersize=8)
-    axes[3].text(u - x0 + 3, v - y0 - 3, f"{est.shape_class}\n{est.material} {est.confidence:.2f}",
-                 fontsize=6, color=colour)
+    axes[3].text(
+        u - x0 + 3,
+        v - y0 - 3,
+        f"{est.shape_class}\n{est.material} {est.confidence:.2f}",
+        fontsize=6,
+        color=colour,
+    )
 for ax in axes:
     ax.set_axis_off()
 plt.show()
@@ -84,7 +91,9 @@ objects = world.active_scenario.objects
 for est in obs.all:
     k = int(np.argmin([np.linalg.norm(est.position - s.position) for s in truth]))
     err = np.linalg.norm(est.position - truth[k].position) * 1e3
-    print(f"{objects[k].name:15s} true {objects[k].shape.value:8s} {objects[k].material:8s}"
-          f" | seen {est.shape_class:14s} {est.material:8s} conf {est.confidence:.2f}"
-          f" | position error {err:4.1f} mm")
+    print(
+        f"{objects[k].name:15s} true {objects[k].shape.value:8s} {objects[k].material:8s}"
+        f" | seen {est.shape_class:14s} {est.material:8s} conf {est.confidence:.2f}"
+        f" | position error {err:4.1f} mm"
+    )
 world.close()
