@@ -219,7 +219,7 @@ def main(argv: list[str] | None = None) -> dict[str, Any]:
         "targets": {k: list(v) for k, v in TARGETS.items()},
         "machine": machine(),
     }
-    rows: list[list[object]] = [["metric", "normal", "dim", "target (normal light)"]]
+    rows: list[list[object]] = [["metric", "normal", "dim", "target (normal light unless said)"]]
     for key in results["normal"]:
         if key == "light":
             continue
@@ -230,8 +230,8 @@ def main(argv: list[str] | None = None) -> dict[str, Any]:
             else (lambda v: f"{v:.2f}" if isinstance(v, float) else str(v))
         )
         target = _verdict(key, a)
-        if key == "confidently_wrong":
-            target = f"{_verdict(key, a)} (dim: {_verdict(key, b)})"
+        if key == "confidently_wrong":  # the target is set for dim light
+            target = f"dim: {_verdict(key, b)}"
         rows.append([key, fmt(a), fmt(b), target])
     print_report("Perception on held-out scenes (overhead camera, 640×480, one core)", result, rows)
     if args.json:

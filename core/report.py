@@ -62,6 +62,7 @@ def _episode_plot(result: Any, out: Path) -> str:
     ax.bar(x, reported, bottom=delivered, color="#8172b2", label="correctly reported")
     ax.bar(x, rest, bottom=delivered + reported, color="#c44e52", label="failed")
     ax.set_xlabel("episode")
+    ax.set_xticks(x)
     ax.set_ylabel("objects")
     ax.set_title("Per-episode outcome")
     ax.legend(fontsize=8)

@@ -12,8 +12,8 @@ margin), resized to ``CROP`` × ``CROP`` pixels, with five channels:
 and two numbers: the crop's side in metres / 0.1 (the object's scale, lost by the resize) and
 the table's brightness / 255 (how much light there is, so the network can be less sure in the
 dark). Two heads give the shape class (box, upright cylinder, lying cylinder, sphere) and the
-material (the catalog's six). About 78 k parameters; a batch of ten crops costs ≈ 1 ms on one
-core.
+material (the catalog's six). About 78 k parameters; a batch of seven crops costs ≈ 4 ms on
+one core.
 
 The shipped weights (``perception/weights/classifier.pt``) hold only tensors, numbers and
 strings and are loaded with ``torch.load(..., weights_only=True)``, which refuses anything that

@@ -168,6 +168,8 @@ class Detector:
         self._cache_depth: npt.NDArray[np.float32] | None = None
         self._cache_drop = np.zeros((0, 0), dtype=bool)
         self._cache_block = np.zeros((0, 0), dtype=bool)
+        self._gate_key: tuple[object, ...] | None = None
+        self._gate: tuple[BoolArray, BoolArray, BoolArray] | None = None
 
     def detect(
         self, frame: Frame, rays: RayGrid, q: npt.ArrayLike, gripper_width: float = 0.08
@@ -268,17 +270,31 @@ class Detector:
         )
         with np.errstate(invalid="ignore"):
             stale = cand & ~(np.abs(depth - cached_depth) <= 5e-4)
+        table_gate, fixture_gate, robot_gate = self._gates(rays, q, gripper_width, key)
+        # Outside the table's image nothing is an object; outside the images of the fixtures
+        # and the robot (conservative silhouettes) no 3-D test is needed.
         rows, cols = np.nonzero(stale)
         if len(rows):
-            pts = rays.points(depth, rows, cols)
-            off = ~self.cell.on_table(pts, cfg.table_inset)
-            fixture = self.cell.fixture_mask(pts, cfg.fixture_margin)
-            test = ~(off | fixture)
-            robot = np.zeros(len(pts), dtype=bool)
-            robot[test] = self.self_filter.contains(pts[test], q, gripper_width)
+            on_img = table_gate[rows, cols]
+            fix_img = fixture_gate[rows, cols] & on_img
+            rob_img = robot_gate[rows, cols] & on_img
+            drop = ~on_img
+            block = np.zeros(len(rows), dtype=bool)
+            test = np.flatnonzero(fix_img | rob_img)
+            if len(test):
+                pts = rays.points(depth, rows[test], cols[test])
+                off = ~self.cell.on_table(pts, cfg.table_inset)
+                fixture = np.zeros(len(test), dtype=bool)
+                f_sel = fix_img[test]
+                fixture[f_sel] = self.cell.fixture_mask(pts[f_sel], cfg.fixture_margin)
+                r_sel = rob_img[test] & ~(off | fixture)
+                robot = np.zeros(len(test), dtype=bool)
+                robot[r_sel] = self.self_filter.contains(pts[r_sel], q, gripper_width)
+                drop[test] |= off | fixture | robot
+                block[test] = fixture | robot
             cached_depth[rows, cols] = depth[rows, cols]
-            cached_drop[rows, cols] = off | fixture | robot
-            cached_block[rows, cols] = fixture | robot
+            cached_drop[rows, cols] = drop
+            cached_block[rows, cols] = block
         # Pixels that stopped being candidates are forgotten (their depth will not match).
         gone = ~cand & np.isfinite(cached_depth)
         if gone.any():
@@ -286,6 +302,64 @@ class Detector:
             cached_drop[gone] = False
             cached_block[gone] = False
         return cached_drop & cand, cached_block & cand
+
+    def _gates(
+        self, rays: RayGrid, q: npt.ArrayLike, gripper_width: float, key: tuple[object, ...]
+    ) -> tuple[BoolArray, BoolArray, BoolArray]:
+        """Image masks: where the table (up to 0.3 m above it), the fixtures and the robot may be.
+
+        A convex body in front of the camera projects inside the convex hull of its projected
+        corners, so the fixtures' (grown) boxes and the table's volume give conservative
+        polygons; each robot capsule is drawn as discs of its projected radius at points every
+        half radius along its axis, grown by 3 px. Computed once per camera pose and joint
+        configuration.
+        """
+        if self._gate_key == key and self._gate is not None:
+            return self._gate
+        cam = rays.camera
+        H, W = cam.height, cam.width
+        margin = self.config.fixture_margin + 0.005
+        cell = self.cell
+
+        def hull(corners: FloatArray, img: npt.NDArray[np.uint8]) -> None:
+            p_cam = (corners - cam.T_world_cam[:3, 3]) @ cam.T_world_cam[:3, :3]
+            if np.any(p_cam[:, 2] <= 0.01):  # reaches behind the camera: gate everything
+                img[:] = 1
+                return
+            uv = cam.project(corners)
+            cv2.fillConvexPoly(img, cv2.convexHull(np.round(uv).astype(np.int32)), 1)
+
+        def box_corners(center: FloatArray, half: FloatArray, yaw: float) -> FloatArray:
+            c, s = np.cos(yaw), np.sin(yaw)
+            signs = np.array([[i, j, k] for i in (-1, 1) for j in (-1, 1) for k in (-1, 1)])
+            local = signs * half
+            R = np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]])
+            return local @ R.T + center
+
+        table = np.zeros((H, W), np.uint8)
+        fixtures = np.zeros((H, W), np.uint8)
+        cx, cy = cell.table_center
+        hx, hy = cell.table_half
+        hull(box_corners(np.array([cx, cy, 0.15]), np.array([hx, hy, 0.15]), 0.0), table)
+        near = np.zeros((H, W), np.uint8)
+        for f in cell.fixtures:
+            hull(box_corners(np.array(f.center), np.array(f.half) + margin, f.yaw), fixtures)
+        focal = float(cam.K[0, 0])
+        for cap in self.self_filter.capsules(q, gripper_width):
+            r = cap.radius + 0.005
+            n = max(2, int(np.ceil(np.linalg.norm(cap.b - cap.a) / (0.5 * r))) + 1)
+            pts = cap.a + np.linspace(0.0, 1.0, n)[:, None] * (cap.b - cap.a)
+            z = (pts - cam.T_world_cam[:3, 3]) @ cam.T_world_cam[:3, 2]
+            if np.any(z <= r + 0.01):  # the camera is inside or next to the capsule
+                near[:] = 1
+                break
+            uv = cam.project(pts)
+            for (u, v), zi in zip(uv, z, strict=True):
+                radius = int(np.ceil(focal * (r + 0.25 * r) / (zi - r))) + 3
+                cv2.circle(near, (round(u), round(v)), radius, 1, -1)
+        self._gate_key = key
+        self._gate = (table > 0, fixtures > 0, near > 0)
+        return self._gate
 
     def _merge(
         self, lab: npt.NDArray[np.int32], h: npt.NDArray[np.float32], img: npt.NDArray[np.float32]
