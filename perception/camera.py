@@ -51,8 +51,11 @@ class RayGrid:
 
     def points(self, depth: npt.ArrayLike, rows: npt.ArrayLike, cols: npt.ArrayLike) -> FloatArray:
         """World points (N, 3) [m] of the pixels ``(rows[i], cols[i])``."""
-        d = np.asarray(depth, dtype=np.float64)[rows, cols]
-        return self.origin + d[:, None] * self.rays[rows, cols].astype(np.float64)
+        r = np.asarray(rows, dtype=np.intp)
+        c = np.asarray(cols, dtype=np.intp)
+        d = np.asarray(depth, dtype=np.float64)[r, c]
+        rays = np.asarray(self.rays[r, c], dtype=np.float64)
+        return np.asarray(self.origin + d[:, None] * rays, dtype=np.float64)
 
 
 def camera_key(camera: CameraModel) -> tuple[int, int, bytes, bytes]:

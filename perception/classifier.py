@@ -99,7 +99,7 @@ def make_crop(
     size = (CROP, CROP)
     colour = cv2.resize(c_rgb, size, interpolation=cv2.INTER_AREA)
     rest = np.dstack([np.clip(c_h / HEIGHT_SCALE, 0.0, 2.0), c_m]).astype(np.float32)
-    rest = cv2.resize(rest, size, interpolation=cv2.INTER_AREA)
+    rest = np.asarray(cv2.resize(rest, size, interpolation=cv2.INTER_AREA), dtype=np.float32)
     out = np.concatenate([colour.transpose(2, 0, 1), rest.transpose(2, 0, 1)])
     return np.ascontiguousarray(out, dtype=np.float32)
 
@@ -224,7 +224,8 @@ class Classifier:
 
     def save(self, path: str | Path, extra: dict[str, Any] | None = None) -> None:
         """Save the weights and class names (tensors, numbers and strings only)."""
-        width = self.net.features[0][0].out_channels
+        first = self.net.features[0]  # nn.Sequential: conv, norm, activation
+        width = int(first[0].out_channels)  # type: ignore[index]
         blob = {
             "format": WEIGHTS_FORMAT,
             "width": int(width),

@@ -62,6 +62,11 @@ _OBSTACLES = (
 )
 
 
+def _vec3(values: npt.ArrayLike) -> tuple[float, float, float]:
+    v = np.asarray(values, dtype=np.float64)
+    return (float(v[0]), float(v[1]), float(v[2]))
+
+
 def shape_class(obj: ObjectSpec) -> str:
     """The classifier's shape class of a scenario object."""
     if obj.shape == Shape.CYLINDER and obj.lying:
@@ -110,9 +115,7 @@ def random_lighting(rng: np.random.Generator) -> LightingSpec:
         lights = tuple(
             dataclasses.replace(
                 light,
-                position=tuple(
-                    float(v) for v in np.array(light.position) + rng.uniform(-0.2, 0.2, 3)
-                ),
+                position=_vec3(np.array(light.position) + rng.uniform(-0.2, 0.2, 3)),
                 diffuse=float(np.clip(light.diffuse * rng.uniform(0.7, 1.3), 0.0, 1.0)),
                 specular=float(np.clip(light.specular * rng.uniform(0.7, 1.3), 0.0, 1.0)),
             )
@@ -124,12 +127,12 @@ def random_lighting(rng: np.random.Generator) -> LightingSpec:
             lights=lights,
         )
     scale = float(np.exp(rng.uniform(np.log(0.12), np.log(1.4))))
-    lights = []
+    drawn: list[LightSpec] = []
     for i in range(int(rng.integers(1, 4))):
         pos = (float(rng.uniform(-0.2, 1.0)), float(rng.uniform(-0.8, 0.8)), 1.4)
         target = np.array([0.5, 0.0, 0.0]) + rng.normal(0.0, 0.2, 3)
-        direction = tuple(float(v) for v in target - np.array(pos))
-        lights.append(
+        direction = _vec3(target - np.array(pos))
+        drawn.append(
             LightSpec(
                 name=f"l{i}",
                 position=pos,
@@ -141,7 +144,7 @@ def random_lighting(rng: np.random.Generator) -> LightingSpec:
     return LightingSpec(
         ambient=float(np.clip(scale * rng.uniform(0.1, 0.35), 0.0, 1.0)),
         headlight=float(np.clip(scale * rng.uniform(0.0, 0.3), 0.0, 1.0)),
-        lights=tuple(lights),
+        lights=tuple(drawn),
     )
 
 
@@ -220,7 +223,7 @@ def random_scenario(
         sensors = SensorNoiseSpec(
             rgb_std=float(rng.uniform(0.0, 3.0)),
             depth_std=float(rng.uniform(0.0, 0.0005)),
-            camera_position_bias=tuple(float(v) for v in rng.normal(0.0, 0.0015, 3)),
+            camera_position_bias=_vec3(rng.normal(0.0, 0.0015, 3)),
         )
     base = Scenario(
         name=name,

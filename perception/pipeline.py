@@ -280,7 +280,8 @@ class Perception:
             "dark": light,
         }
         confidence = float(np.prod(list(factors.values())))
-        reason = "" if confidence >= self.config.min_confidence else min(factors, key=factors.get)
+        weakest = min(factors, key=lambda name: factors[name])
+        reason = "" if confidence >= self.config.min_confidence else weakest
         shape = Shape.CYLINDER if shape_class.startswith("cylinder") else Shape(shape_class)
         return ObjectEstimate(
             detection=det,

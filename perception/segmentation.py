@@ -399,21 +399,21 @@ class Detector:
         def root(i: int) -> int:
             while parent[i] != i:
                 parent[i] = parent[parent[i]]
-                i = parent[i]
+                i = int(parent[i])
             return i
 
         uniq, inv = np.unique(keys, return_inverse=True)
         n_pairs = np.bincount(inv)
         n_smooth = np.bincount(inv, smooth.astype(np.float64))
         for key, total, ok in zip(uniq, n_pairs, n_smooth, strict=True):
-            a, b = int(key // (n + 1)), int(key % (n + 1))
+            ia, ib = int(key // (n + 1)), int(key % (n + 1))
             # A cut inside one object runs along it; two touching round objects meet over a
             # few pixels only: the boundary must be as long as the smaller segment is wide.
-            if total < max(4.0, 1.5 * np.sqrt(min(counts[a], counts[b]))) or ok < 0.8 * total:
+            if total < max(4.0, 1.5 * np.sqrt(min(counts[ia], counts[ib]))) or ok < 0.8 * total:
                 continue
-            if np.abs(chroma[a] - chroma[b]).sum() > cfg.merge_chroma:
+            if np.abs(chroma[ia] - chroma[ib]).sum() > cfg.merge_chroma:
                 continue
-            parent[root(b)] = root(a)
+            parent[root(ib)] = root(ia)
         roots = np.array([root(i) for i in range(n + 1)])
         return roots[lab]
 
@@ -462,7 +462,7 @@ class Detector:
         colour = np.sqrt((gx * gx + gy * gy).max(axis=2)) * 0.25
         edge |= colour > cfg.colour_edge
         core = (m > 0) & ~edge
-        n, lab, stats, _ = cv2.connectedComponentsWithStats(core.astype(np.uint8), 4)
+        n, lab, stats, _ = cv2.connectedComponentsWithStats(core.astype(np.uint8), connectivity=4)
         small = stats[:, cv2.CC_STAT_AREA] < cfg.min_core_px
         small[0] = False
         lut = np.arange(n, dtype=np.int32)
@@ -524,7 +524,7 @@ class Detector:
             _, rlab = cv2.connectedComponents(rest, connectivity=8)
             offset = int(lab.max())
             lab = np.where(rlab > 0, rlab + offset, lab)
-        lab = self._merge(lab, h, img)
+        lab = self._merge(np.asarray(lab, dtype=np.int32), h, img)
         # Compact label numbers.
         used = np.unique(lab)
         used = used[used > 0]

@@ -154,7 +154,8 @@ class PlacementVerifier:
                 )
             if not dets:
                 continue
-            seg = Segmentation(dets, rel, table.table_rgb, table.valid_fraction, lab)
+            labels = np.asarray(lab, dtype=np.int32)
+            seg = Segmentation(dets, rel, table.table_rgb, table.valid_fraction, labels)
             crops, scalars = classifier_inputs(frame.rgb, frame.depth, frame.camera.K[0, 0], seg)
             for det, probs in zip(dets, p.classifier.predict(crops, scalars), strict=True):
                 est = p.estimate_object(frame, _lowered(det, b.floor), probs)
