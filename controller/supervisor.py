@@ -71,7 +71,7 @@ from adaptarm.models.catalog import Catalog, Shape, load_catalog, shape_volume
 from adaptarm.models.robot import Q_VIEW, RobotConfig
 from adaptarm.sim.gripper import GripperCommand
 from adaptarm.sim.render import Frame
-from adaptarm.sim.scenario import BinSpec, Scenario
+from adaptarm.sim.scenario import EXPECTED_CODES, BinSpec, Scenario
 from adaptarm.sim.world import SensorReadings
 
 FloatArray = npt.NDArray[np.float64]
@@ -87,18 +87,8 @@ class Phase(enum.StrEnum):
     DELIVERY = "delivery"
 
 
-#: Machine-readable reasons a task cannot be done.
-INFEASIBLE_CODES = (
-    "out_of_reach",
-    "too_wide",
-    "too_heavy",
-    "too_fragile",
-    "grip_force_limit",
-    "not_perceivable",
-    "no_collision_free_path",
-    "placement_blocked",
-    "no_bin",
-)
+#: Machine-readable reasons a task cannot be done (the codes a scenario may expect).
+INFEASIBLE_CODES = EXPECTED_CODES
 
 
 # --------------------------------------------------------------------------------------- inputs
