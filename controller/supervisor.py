@@ -1178,14 +1178,18 @@ class Supervisor:
     def _place_pose(self, est: Any, bin_spec: BinSpec) -> FloatArray:
         """Where to release the object in its bin: TCP pose (4×4) [m].
 
-        The hand keeps its orientation. Its fingers span the closing axis, so objects are
-        lined up across it: the first one toward one wall, the second toward the other, then
-        the middle. The object's bottom is ``place_clearance`` above the bin floor.
+        The hand turns its closing axis to the bin's y axis. Its fingers span that axis, so
+        objects are lined up along x: the first toward one wall, the second toward the other,
+        then the middle. The object's bottom is ``place_clearance`` above the bin floor.
         """
         io = self._io
         assert io is not None
         s = io.sensors()
-        R = self.arm.mpc.tcp_pose(s.q, s.gripper_width).rotation
+        # The fingers close along the bin's y axis (the half turn nearest to the hand's yaw),
+        # so that every object in the bin is lined up along its x axis, clear of the walls.
+        yaw_now = closing_yaw_of(self.arm.mpc.tcp_pose(s.q, s.gripper_width).rotation)
+        yaw = math.pi / 2 + math.pi * round((yaw_now - math.pi / 2) / math.pi)
+        R = top_grasp_rotation(yaw)
         slot = self._slot[bin_spec.name]
         self._slot[bin_spec.name] += 1
         inner = 0.5 * min(bin_spec.size[0], bin_spec.size[1]) - bin_spec.wall
