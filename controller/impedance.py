@@ -19,15 +19,10 @@ import numpy.typing as npt
 import pinocchio as pin
 
 from adaptarm.errors import ConfigError
+from adaptarm.models.limits import readonly_vector
 from adaptarm.models.robot import RobotConfig, arm_velocity_indices, build_pinocchio_model
 
 FloatArray = npt.NDArray[np.float64]
-
-
-def _gains(*values: float) -> FloatArray:
-    out = np.array(values, dtype=np.float64)
-    out.setflags(write=False)
-    return out
 
 
 @dataclass(frozen=True, kw_only=True, eq=False)
@@ -39,8 +34,10 @@ class ImpedanceConfig:
         kd: Joint damping (7) [N m s/rad].
     """
 
-    kp: FloatArray = field(default_factory=lambda: _gains(600, 600, 600, 600, 250, 150, 50))
-    kd: FloatArray = field(default_factory=lambda: _gains(50, 50, 50, 50, 30, 25, 15))
+    kp: FloatArray = field(
+        default_factory=lambda: readonly_vector(600, 600, 600, 600, 250, 150, 50)
+    )
+    kd: FloatArray = field(default_factory=lambda: readonly_vector(50, 50, 50, 50, 30, 25, 15))
 
     def __post_init__(self) -> None:
         for name in ("kp", "kd"):

@@ -622,22 +622,35 @@ class Supervisor:
             line, timeout if timeout is not None else line.duration + 1.5, tolerance=tolerance
         )
 
-    def _joint_move(self, q_goal: FloatArray, *, attached: Any = None) -> Step[None]:
-        """A collision-free, jerk-limited joint move (the planner's path when needed)."""
+    def _plan_path(self, q_goal: FloatArray) -> JointPath:
+        """A collision-free, jerk-limited path from the measured state to ``q_goal``.
+
+        Planned and timed against the checker as it is now (a held object attached or not).
+        Joint-space timing does not see the TCP, so the path is slowed down until the TCP stays
+        under ``tcp_speed_max``.
+        """
         io = self._io
         assert io is not None
         s = io.sensors()
-        self.checker.set_finger_width(min(max(s.gripper_width, 0.0), self.limits.gripper_width_max))
+        if self.checker.holding is None:
+            width = min(max(s.gripper_width, 0.0), self.limits.gripper_width_max)
+            self.checker.set_finger_width(width)
         plan = self.planner.plan(s.q, q_goal)
         speed = self.config.transport_speed * self._speed()
         path = self.planner.time_plan(plan, speed=speed)
-        # Joint-space timing does not see the TCP: slow down until it stays under the cap.
         for _ in range(4):
             peak = self._peak_tcp_speed(path, s.gripper_width)
             if peak <= self.config.tcp_speed_max:
                 break
             speed *= 0.9 * self.config.tcp_speed_max / peak
             path = self.planner.time_plan(plan, speed=speed)
+        return path
+
+    def _joint_move(self, q_goal: FloatArray) -> Step[None]:
+        """Follow a planned joint path (:meth:`_plan_path`) to ``q_goal``."""
+        io = self._io
+        assert io is not None
+        path = self._plan_path(q_goal)
         self.arm.follow(path, io.time)
         yield from self._advance(path.duration + 0.5, lambda: self.arm.mode != "path")
 
@@ -1109,10 +1122,7 @@ class Supervisor:
         """
         io = self._io
         assert io is not None
-        s = io.sensors()
-        self.checker.set_finger_width(min(max(s.gripper_width, 0.0), self.limits.gripper_width_max))
-        plan = self.planner.plan(s.q, q_pre)
-        path = self.planner.time_plan(plan, speed=self.config.transport_speed * self._speed())
+        path = self._plan_path(q_pre)
         self.arm.follow(path, io.time)
         period = max(self.config.perception_period - self.config.perception_delay, 0.0)
         while self.arm.mode == "path":
@@ -1225,23 +1235,17 @@ class Supervisor:
                 f"{_label(est)}: no reachable pose above {bin_spec.name}: {err}",
             )
             return False
+        # The held object stays attached to the checker while the path is planned and timed
+        # (the timed path's own collision check must see it too).
         self.checker.attach(est.shape, est.size, object_name=None)
         try:
-            plan = self.planner.plan(s.q, q_above)
+            path = self._plan_path(q_above)
         except InfeasibleTask as err:
             self._report(est, err.code, f"{_label(est)}: {err}")
             return False
         finally:
             self.checker.detach()
         self._put_back = None
-        speed = self.config.transport_speed * self._speed()
-        path = self.planner.time_plan(plan, speed=speed)
-        for _ in range(4):
-            peak = self._peak_tcp_speed(path, s.gripper_width)
-            if peak <= self.config.tcp_speed_max:
-                break
-            speed *= 0.9 * self.config.tcp_speed_max / peak
-            path = self.planner.time_plan(plan, speed=speed)
         self.arm.follow(path, io.time)
         raised = False
         while self.arm.mode == "path":

@@ -17,7 +17,8 @@ from adaptarm.errors import ConfigError
 FloatArray = npt.NDArray[np.float64]
 
 
-def _vec(*values: float) -> FloatArray:
+def readonly_vector(*values: float) -> FloatArray:
+    """A read-only float64 vector of ``values`` (for frozen configuration defaults)."""
     out = np.array(values, dtype=np.float64)
     out.setflags(write=False)
     return out
@@ -48,20 +49,26 @@ class PandaLimits:
     """
 
     q_min: FloatArray = field(
-        default_factory=lambda: _vec(-2.8973, -1.7628, -2.8973, -3.0718, -2.8973, -0.0175, -2.8973)
+        default_factory=lambda: readonly_vector(
+            -2.8973, -1.7628, -2.8973, -3.0718, -2.8973, -0.0175, -2.8973
+        )
     )
     q_max: FloatArray = field(
-        default_factory=lambda: _vec(2.8973, 1.7628, 2.8973, -0.0698, 2.8973, 3.7525, 2.8973)
+        default_factory=lambda: readonly_vector(
+            2.8973, 1.7628, 2.8973, -0.0698, 2.8973, 3.7525, 2.8973
+        )
     )
     v_max: FloatArray = field(
-        default_factory=lambda: _vec(2.175, 2.175, 2.175, 2.175, 2.61, 2.61, 2.61)
+        default_factory=lambda: readonly_vector(2.175, 2.175, 2.175, 2.175, 2.61, 2.61, 2.61)
     )
-    a_max: FloatArray = field(default_factory=lambda: _vec(15, 7.5, 10, 12.5, 15, 20, 20))
+    a_max: FloatArray = field(
+        default_factory=lambda: readonly_vector(15, 7.5, 10, 12.5, 15, 20, 20)
+    )
     j_max: FloatArray = field(
-        default_factory=lambda: _vec(7500, 3750, 5000, 6250, 7500, 10000, 10000)
+        default_factory=lambda: readonly_vector(7500, 3750, 5000, 6250, 7500, 10000, 10000)
     )
-    tau_max: FloatArray = field(default_factory=lambda: _vec(87, 87, 87, 87, 12, 12, 12))
-    dtau_max: FloatArray = field(default_factory=lambda: _vec(*([1000.0] * 7)))
+    tau_max: FloatArray = field(default_factory=lambda: readonly_vector(87, 87, 87, 87, 12, 12, 12))
+    dtau_max: FloatArray = field(default_factory=lambda: readonly_vector(*([1000.0] * 7)))
     tcp_speed_max: float = 1.7  # [m/s]
     tcp_accel_max: float = 13.0  # [m/s^2]
     tcp_jerk_max: float = 6500.0  # [m/s^3]

@@ -23,7 +23,7 @@ import pinocchio as pin
 
 from adaptarm.errors import ConfigError
 from adaptarm.models import constants as C
-from adaptarm.models.limits import PANDA_LIMITS, PandaLimits
+from adaptarm.models.limits import PANDA_LIMITS, PandaLimits, readonly_vector
 
 FloatArray = npt.NDArray[np.float64]
 
@@ -41,12 +41,6 @@ Q_READY.setflags(write=False)
 #: Arm folded back, hand near the base: out of the overhead camera's view of the pick area.
 Q_VIEW: FloatArray = np.array([0.0, -1.4, 0.0, -2.9, 0.0, 1.6, np.pi / 4])
 Q_VIEW.setflags(write=False)
-
-
-def _vec7(*values: float) -> FloatArray:
-    out = np.array(values, dtype=np.float64)
-    out.setflags(write=False)
-    return out
 
 
 # eq=False: the fields are arrays; see PandaLimits.
@@ -67,10 +61,10 @@ class RobotConfig:
     """
 
     armature: FloatArray = field(
-        default_factory=lambda: _vec7(0.1, 0.1, 0.1, 0.1, 0.05, 0.05, 0.05)
+        default_factory=lambda: readonly_vector(0.1, 0.1, 0.1, 0.1, 0.05, 0.05, 0.05)
     )
-    damping: FloatArray = field(default_factory=lambda: _vec7(*([0.5] * 7)))
-    frictionloss: FloatArray = field(default_factory=lambda: _vec7(*([0.1] * 7)))
+    damping: FloatArray = field(default_factory=lambda: readonly_vector(*([0.5] * 7)))
+    frictionloss: FloatArray = field(default_factory=lambda: readonly_vector(*([0.1] * 7)))
     finger_damping: float = 5.0  # [N s/m]
     finger_armature: float = 0.05  # [kg]
     pad_friction: float = 1.0  # [-]
