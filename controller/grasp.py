@@ -17,6 +17,7 @@ centroid (uniform material), so a centred pinch carries no torque about the clos
 
 from __future__ import annotations
 
+import dataclasses
 import math
 from dataclasses import dataclass
 
@@ -151,6 +152,7 @@ def plan_top_grasp(
     hand_yaw: float = 0.0,
     option: int = 0,
     closing_yaw: float | None = None,
+    pinch_height: float = 0.0,
     config: GraspConfig | None = None,
     limits: PandaLimits = PANDA_LIMITS,
     name: str = "object",
@@ -167,13 +169,17 @@ def plan_top_grasp(
         option: Which pinch to use among those that fit, narrowest first (a box has two).
         closing_yaw: For a sphere or an upright cylinder, the closing axis's yaw [rad]
             (default: ``hand_yaw``).
+        pinch_height: Where the pads pinch, from 0 (as low as the hand allows) to 1 (as high
+            as the pads still hold two thirds of their height on the object): a high pinch
+            keeps the fingertips above a lower neighbour.
         config: Margins.
         limits: The gripper's opening limit comes from here.
         name: Object name, for messages.
 
     Raises:
         InfeasibleTask: ``too_wide`` when no side fits between the open fingers.
-        ConfigError: If ``option`` names a pinch that does not fit.
+        ConfigError: If ``option`` names a pinch that does not fit, or ``pinch_height`` is
+            outside [0, 1].
     """
     cfg = config or GraspConfig()
     p = np.asarray(position, dtype=np.float64)
@@ -187,6 +193,10 @@ def plan_top_grasp(
             f"hand opens to {limits.gripper_width_max * 1e3:.0f} mm and needs "
             f"{cfg.opening_margin * 1e3:.0f} mm clearance on each side "
             f"(at most {max_width * 1e3:.0f} mm)",
+        )
+    if not 0.0 <= pinch_height <= 1.0:
+        raise ConfigError(
+            "pinch height is a fraction", field="pinch_height", value=pinch_height, allowed="[0, 1]"
         )
     if not 0 <= option < len(options):
         raise ConfigError(
@@ -210,7 +220,9 @@ def plan_top_grasp(
     z_high = top - HAND_CLEARANCE + cfg.top_clearance
     # As low as the hand allows (pads centred on the centroid if possible): a low pinch keeps
     # the object from pivoting about the closing axis.
-    z = min(max(p[2], z_low, z_high), top - 0.3 * PAD_HALF_HEIGHT)
+    z_top = top - 0.3 * PAD_HALF_HEIGHT
+    z = min(max(p[2], z_low, z_high), z_top)
+    z += pinch_height * (z_top - z)
     R = top_grasp_rotation(closing)
     T = np.eye(4)
     T[:3, :3] = R
@@ -232,52 +244,145 @@ def plan_top_grasp(
 
 @dataclass(frozen=True)
 class Neighbour:
-    """Another object near a grasp, as a vertical cylinder around its footprint.
+    """Something near a grasp or a placement: a vertical prism over its footprint.
+
+    The footprint is a circle (``half_extents`` None) or a rectangle turned by ``yaw``.
 
     Attributes:
         position: Centre (3) [m].
-        radius: Radius of its footprint's bounding circle [m].
+        radius: Radius of the footprint's bounding circle [m].
         top: Height of its top above the table [m].
+        half_extents: Half extents (x, y) of a rectangular footprint [m], or None.
+        yaw: The rectangle's yaw [rad].
+        flat: Its top is flat (something may be set on it): not a sphere or a lying cylinder.
     """
 
     position: FloatArray
     radius: float
     top: float
+    half_extents: tuple[float, float] | None = None
+    yaw: float = 0.0
+    flat: bool = True
 
 
 #: Finger geometry (URDF "rubber tip" box) in the TCP frame: half extents along x and z, its
 #: thickness along the closing axis.
-_PAD_HALF_X = 0.00875  # [m]
-_PAD_THICKNESS = 0.0152  # [m]
+PAD_HALF_X = 0.00875  # [m]
+PAD_THICKNESS = 0.0152  # [m]
+
+
+def _corners(centre: FloatArray, axes: FloatArray, half: FloatArray) -> FloatArray:
+    """The four corners (4×2) of a rectangle with unit axes (rows of ``axes``)."""
+    signs = np.array([[1.0, 1.0], [-1.0, 1.0], [-1.0, -1.0], [1.0, -1.0]])
+    return centre + (signs * half) @ axes
+
+
+def _rectangle_gap(a: FloatArray, b: FloatArray, axes_a: FloatArray, axes_b: FloatArray) -> float:
+    """Signed distance [m] between two rectangles given by their corners (4×2 each).
+
+    Positive: the gap between them; negative: minus the smallest overlap along a separating
+    axis candidate (the rectangles' own axes, which suffice for two rectangles). Written by
+    hand: 2-D polygon distance is a few lines, and no dependency of ours has it.
+    """
+    overlap = math.inf
+    for axis in np.vstack([axes_a, axes_b]):
+        pa, pb = a @ axis, b @ axis
+        depth = min(pa.max() - pb.min(), pb.max() - pa.min())
+        if depth <= 0.0:
+            overlap = -1.0
+            break
+        overlap = min(overlap, depth)
+    if overlap > 0.0:
+        return -overlap
+    gap = math.inf
+    for points, poly in ((a, b), (b, a)):
+        for i in range(4):
+            p0, p1 = poly[i], poly[(i + 1) % 4]
+            e = p1 - p0
+            t = np.clip(((points - p0) @ e) / (e @ e), 0.0, 1.0)
+            d = np.linalg.norm(points - (p0 + t[:, None] * e), axis=1)
+            gap = min(gap, float(d.min()))
+    return gap
+
+
+def footprint_gap(a: Neighbour, b: Neighbour) -> float:
+    """Signed horizontal distance [m] between two footprints (negative: they overlap)."""
+    if a.half_extents is None and b.half_extents is None:
+        return float(np.linalg.norm(a.position[:2] - b.position[:2])) - a.radius - b.radius
+    if a.half_extents is None:
+        a, b = b, a
+    assert a.half_extents is not None  # a rectangle now
+    axes_a = _yaw_axes(a.yaw)
+    half = np.asarray(a.half_extents)
+    if b.half_extents is None:
+        # from the circle's centre to the rectangle (in the rectangle's axes)
+        local = axes_a @ (np.asarray(b.position[:2]) - np.asarray(a.position[:2]))
+        outside = np.maximum(np.abs(local) - half, 0.0)
+        if outside.any():
+            return float(np.linalg.norm(outside)) - b.radius
+        return -float(np.min(half - np.abs(local))) - b.radius
+    axes_b = _yaw_axes(b.yaw)
+    return _rectangle_gap(
+        _corners(np.asarray(a.position[:2]), axes_a, half),
+        _corners(np.asarray(b.position[:2]), axes_b, np.asarray(b.half_extents)),
+        axes_a,
+        axes_b,
+    )
+
+
+def _yaw_axes(yaw: float) -> FloatArray:
+    """Rows: the unit x and y axes of a frame turned by ``yaw`` [rad] in the plane."""
+    c, s = math.cos(yaw), math.sin(yaw)
+    return np.array([[c, s], [-s, c]])
+
+
+def hand_parts(T_tcp: FloatArray, opening: float) -> list[tuple[Neighbour, float]]:
+    """The hand's footprint parts at a TCP pose, each with the height of its lowest point [m].
+
+    The two open fingers' pads at ± (opening / 2) along the closing axis, down to their
+    lowest point, and the hand's body (:data:`HAND_HALF_FOOTPRINT`) from
+    :data:`HAND_CLEARANCE` above the TCP up.
+    """
+    yaw = math.atan2(T_tcp[1, 0], T_tcp[0, 0])  # of the TCP's x axis in the plane
+    y_axis = _yaw_axes(yaw)[1]
+    centre = np.asarray(T_tcp[:3, 3], dtype=np.float64)
+    pad_half = (PAD_HALF_X, 0.5 * PAD_THICKNESS)
+    parts = []
+    for side in (-1.0, 1.0):
+        p = centre.copy()
+        p[:2] += side * (0.5 * opening + 0.5 * PAD_THICKNESS) * y_axis
+        pad = Neighbour(position=p, radius=math.hypot(*pad_half), top=p[2], half_extents=pad_half)
+        parts.append((dataclasses.replace(pad, yaw=yaw), float(centre[2] - PAD_HALF_HEIGHT)))
+    body = Neighbour(
+        position=centre,
+        radius=math.hypot(*HAND_HALF_FOOTPRINT),
+        top=math.inf,
+        half_extents=HAND_HALF_FOOTPRINT,
+        yaw=yaw,
+    )
+    parts.append((body, float(centre[2] + HAND_CLEARANCE)))
+    return parts
+
+
+def hand_clearance(
+    T_tcp: FloatArray, opening: float, neighbours: list[Neighbour], margin: float = 0.005
+) -> float:
+    """Smallest horizontal gap [m] between the hand at ``T_tcp`` and any neighbour.
+
+    A neighbour counts for a part of the hand (:func:`hand_parts`) only if its top is above
+    that part's lowest point. Negative means the hand would hit it (``margin`` included).
+    """
+    gap = math.inf
+    for part, bottom in hand_parts(T_tcp, opening):
+        for n in neighbours:
+            if n.top >= bottom:
+                gap = min(gap, footprint_gap(part, n) - margin)
+    return gap
 
 
 def finger_clearance(grasp: Grasp, neighbours: list[Neighbour], margin: float = 0.005) -> float:
-    """Smallest horizontal gap [m] between the hand at the grasp and any neighbour.
+    """Smallest horizontal gap [m] between the open hand at the grasp and any neighbour.
 
-    Checked: the two open fingers' pads at ± (opening / 2) along the closing axis, down to
-    their lowest point, and the hand's body (:data:`HAND_HALF_FOOTPRINT`) from
-    :data:`HAND_CLEARANCE` above the TCP up. A neighbour counts for a part only if its top is
-    above that part's lowest point. Negative means the hand would hit it (``margin`` included).
+    See :func:`hand_clearance`; negative means the hand would hit a neighbour.
     """
-    T = grasp.T_grasp
-    x_axis, y_axis = T[:2, 0], T[:2, 1]
-    parts = [
-        (
-            T[:2, 3] + side * (0.5 * grasp.opening + 0.5 * _PAD_THICKNESS) * y_axis,
-            np.array([_PAD_HALF_X, 0.5 * _PAD_THICKNESS]),
-            T[2, 3] - PAD_HALF_HEIGHT,
-        )
-        for side in (-1.0, 1.0)
-    ]
-    parts.append((T[:2, 3], np.asarray(HAND_HALF_FOOTPRINT), T[2, 3] + HAND_CLEARANCE))
-    gap = math.inf
-    for centre, half, bottom in parts:
-        for n in neighbours:
-            if n.top < bottom:
-                continue
-            d = np.asarray(n.position[:2]) - centre
-            # distance from the neighbour's centre to the part's rectangle (in its own axes)
-            local = np.array([d @ x_axis, d @ y_axis])
-            outside = np.maximum(np.abs(local) - half, 0.0)
-            gap = min(gap, float(np.linalg.norm(outside)) - n.radius - margin)
-    return gap
+    return hand_clearance(grasp.T_grasp, grasp.opening, neighbours, margin)

@@ -29,7 +29,9 @@ generator that yields at every decision tick (``decision_period``), so that a le
 
 from __future__ import annotations
 
+import dataclasses
 import enum
+import itertools
 import math
 from collections import deque
 from collections.abc import Callable, Generator
@@ -40,15 +42,22 @@ import numpy as np
 import numpy.typing as npt
 import pinocchio as pin
 
+from adaptarm._schema import as_float, as_int
 from adaptarm.controller.arm import ArmController
 from adaptarm.controller.cartesian import LinearMove
 from adaptarm.controller.collision import CollisionChecker, CollisionConfig
 from adaptarm.controller.grasp import (
+    HAND_CLEARANCE,
+    PAD_HALF_HEIGHT,
+    PAD_HALF_X,
+    PAD_THICKNESS,
     Grasp,
     GraspConfig,
     Neighbour,
     closing_yaw_of,
     finger_clearance,
+    footprint_gap,
+    hand_clearance,
     object_height,
     plan_top_grasp,
     top_grasp_rotation,
@@ -260,11 +269,17 @@ class SupervisorConfig:
             "transport_speed",
             "grip_margin",
             "transport_accel",
+            "tcp_speed_max",
+            "grasp_force_floor",
         )
+        # as_float/as_int: a wrong type (a string, a bool) is a ConfigError too, not a TypeError.
         for name in positive:
-            value = getattr(self, name)
-            if not (math.isfinite(value) and value > 0):
-                raise ConfigError("must be finite and > 0", field=name, value=value, allowed="> 0")
+            as_float(getattr(self, name), field=name, positive=True)
+        for name in ("perception_delay", "moved_threshold", "place_clearance", "above_bin"):
+            as_float(getattr(self, name), field=name, lo=0.0)
+        as_float(self.view_settle, field="view_settle", lo=0.0)
+        if self.episode_time is not None:
+            as_float(self.episode_time, field="episode_time", positive=True, hi=3600.0)
         if self.transport_speed > 1:
             raise ConfigError(
                 "fraction of the limits",
@@ -273,13 +288,9 @@ class SupervisorConfig:
                 allowed="(0, 1]",
             )
         for name in ("min_confidence", "reanalysis_threshold", "slip_ratio"):
-            value = getattr(self, name)
-            if not (0 <= value <= 1):
-                raise ConfigError("a fraction", field=name, value=value, allowed="[0, 1]")
+            as_float(getattr(self, name), field=name, lo=0.0, hi=1.0)
         for name in ("max_attempts", "success_window", "camera_width", "camera_height"):
-            value = getattr(self, name)
-            if not (isinstance(value, int) and value >= 1):
-                raise ConfigError("an integer ≥ 1", field=name, value=value, allowed="≥ 1")
+            as_int(getattr(self, name), field=name, lo=1)
 
 
 # --------------------------------------------------------------------------------------- records
@@ -376,10 +387,11 @@ class Residual:
     """Corrections a learned policy may add to the supervisor's references (all bounded).
 
     Attributes:
-        tcp_offset: Offset of the grasp/place TCP position (3) [m].
+        tcp_offset: Offset of the grasp TCP position (3) and of the release point (x, y) [m].
         yaw: Offset of the grasp yaw [rad].
         grip_force: Offset of the squeeze force [N] (the crush limit still caps it).
-        speed_scale: Multiplier of the approach and transport speeds, in [0.5, 1.5].
+        speed_scale: Multiplier of the approach and transport speeds, in [0.5, 1.5] (above 1
+            only straight-line moves speed up; MPC and joint-path speeds stay at their limits).
     """
 
     tcp_offset: tuple[float, float, float] = (0.0, 0.0, 0.0)
@@ -407,17 +419,32 @@ def neighbour_radius(est: Any) -> float:
 
 
 def neighbours_of(objects: list[Any], target: Any) -> list[Neighbour]:
-    """The perceived objects other than ``target`` as cylinders around their footprints."""
+    """The perceived objects other than ``target`` as prisms over their footprints."""
     out = []
     for other in objects:
         if other is target or other.track_id == target.track_id:
             continue
-        height = object_height(other.shape, other.size, other.lying)
-        p = np.asarray(other.position, dtype=np.float64)
-        out.append(
-            Neighbour(position=p, radius=neighbour_radius(other), top=float(p[2] + 0.5 * height))
-        )
+        out.append(neighbour_of(other))
     return out
+
+
+def neighbour_of(est: Any) -> Neighbour:
+    """An estimate's footprint prism: a rectangle for a box or a lying cylinder, else a circle."""
+    height = object_height(est.shape, est.size, est.lying)
+    p = np.asarray(est.position, dtype=np.float64)
+    half: tuple[float, float] | None = None
+    if est.shape == Shape.BOX:
+        half = (0.5 * est.size[0], 0.5 * est.size[1])
+    elif est.shape == Shape.CYLINDER and est.lying:
+        half = (0.5 * est.size[1], est.size[0])  # its axis is its x axis
+    return Neighbour(
+        position=p,
+        radius=neighbour_radius(est),
+        top=float(p[2] + 0.5 * height),
+        half_extents=half,
+        yaw=float(est.yaw),
+        flat=est.shape == Shape.BOX or (est.shape == Shape.CYLINDER and not est.lying),
+    )
 
 
 def _label(est: Any) -> str:
@@ -483,7 +510,10 @@ class Supervisor:
         self._outcome = EpisodeOutcome(episode=0)
         self._next_decision = 0.0
         self._held_crush = math.inf
-        self._slot = {b.name: 0 for b in scenario.bins}
+        #: Footprints of the objects released in each bin this episode.
+        self._placed: dict[str, list[Neighbour]] = {b.name: [] for b in scenario.bins}
+        #: Footprints of the objects the last overhead frame saw in each bin.
+        self._bin_seen: dict[str, list[Neighbour]] = {}
         self._last_place = np.eye(4)
         self._abandon = False
         self._put_back: Grasp | None = None
@@ -535,7 +565,8 @@ class Supervisor:
 
     def _speed(self) -> float:
         slow = 0.5 if any(self.reanalysing(p) for p in (Phase.GRASP, Phase.TRANSPORT)) else 1.0
-        return float(np.clip(slow * self._residual.speed_scale, 0.05, 1.0))
+        # Above 1 only the straight-line speeds grow; MPC and path speeds stay capped at 1.
+        return float(np.clip(slow * self._residual.speed_scale, 0.05, 1.5))
 
     # ------------------------------------------------------------------ the low-level loop
     def _advance(self, seconds: float, until: Callable[[], bool] | None = None) -> Step[None]:
@@ -636,7 +667,7 @@ class Supervisor:
             width = min(max(s.gripper_width, 0.0), self.limits.gripper_width_max)
             self.checker.set_finger_width(width)
         plan = self.planner.plan(s.q, q_goal)
-        speed = self.config.transport_speed * self._speed()
+        speed = min(self.config.transport_speed * self._speed(), 1.0)
         path = self.planner.time_plan(plan, speed=speed)
         for _ in range(4):
             peak = self._peak_tcp_speed(path, s.gripper_width)
@@ -743,8 +774,9 @@ class Supervisor:
 
         Candidates: for a box both pinch directions (the alternative first when asked), for
         an upright cylinder or a sphere closing axes every 15°, for a lying cylinder the one
-        across its axis. Among those with the most clearance (all that clear 5 mm count as
-        equal), the first is taken.
+        across its axis; each pinching low, halfway up, or high (fingertips above a lower
+        neighbour; boxes and upright cylinders only). Among those with the most clearance
+        (all that clear 5 mm count as equal), the first is taken.
         """
         T_now = self.arm.mpc.tcp_pose(q_now)
         hand_yaw = closing_yaw_of(T_now.rotation)
@@ -761,7 +793,10 @@ class Supervisor:
             candidates = [(0, None)]
         best: tuple[float, Grasp] | None = None
         error: AdaptarmError | None = None
-        for option, closing in candidates:
+        # A round side (a sphere, a lying cylinder) slips out of a pinch above its middle.
+        round_side = est.shape == Shape.SPHERE or (est.shape == Shape.CYLINDER and est.lying)
+        pinches = (0.0,) if round_side else (0.0, 0.5, 1.0)
+        for (option, closing), pinch in itertools.product(candidates, pinches):
             try:
                 grasp = plan_top_grasp(
                     est.shape,
@@ -772,6 +807,7 @@ class Supervisor:
                     hand_yaw=hand_yaw,
                     option=option,
                     closing_yaw=closing,
+                    pinch_height=pinch,
                     config=self.grasp_config,
                     limits=self.limits,
                     name=_label(est),
@@ -826,10 +862,13 @@ class Supervisor:
         self._episode = episode
         self._outcome = EpisodeOutcome(episode=episode)
         self._residual = Residual()
+        self._target = None  # an episode cut short must not leave its target to the next one
+        self._put_back = None
         self._grip = GripperCommand.open()
         self._held_crush = math.inf
         self._next_decision = io.time
-        self._slot = {b.name: 0 for b in self.scenario.bins}
+        self._placed = {b.name: [] for b in self.scenario.bins}
+        self._bin_seen = {}
         limit = self.config.episode_time or self.scenario.sim.episode_time
         self._deadline = io.time + limit
         self.perception.reset()
@@ -840,6 +879,7 @@ class Supervisor:
         self._event("episode_start", time_limit=limit)
         handled: list[FloatArray] = []  # perceived positions already attempted or reported
         pending: tuple[Any, BinSpec] | None = None  # released, awaiting verification
+        last_look = False  # the scene was looked at again before the final reports
         try:
             while True:
                 self._enter(Phase.RECOGNISE)
@@ -857,44 +897,57 @@ class Supervisor:
                     self._report_scene(scene.reason)
                     break
                 self._record(Phase.RECOGNISE, True)
+                self._bin_seen = {}
+                for est in scene.objects:
+                    held_in = self._bin_of(est)
+                    if held_in is not None:
+                        self._bin_seen.setdefault(held_in.name, []).append(neighbour_of(est))
                 q_now = io.sensors().q
-                for est in getattr(scene, "uncertain", []):
-                    if self._in_bin(est) or any(
+
+                def fresh(est: Any) -> bool:
+                    return not self._in_bin(est) and not any(
                         np.linalg.norm(np.asarray(est.position)[:2] - p[:2]) < 0.03 for p in handled
-                    ):
-                        continue
+                    )
+
+                # Reports wait until nothing else can be done: in clutter an object that is
+                # uncertain, or looks too wide (two touching objects seen as one), is often
+                # seen clearly once its neighbours are sorted.
+                problems: list[tuple[Any, str, str]] = []
+                for est in filter(fresh, getattr(scene, "uncertain", [])):
                     reason = getattr(getattr(est, "estimate", est), "reason", "") or "uncertain"
+                    # Out of reach whatever it is: the more useful report.
                     far = self._out_of_reach(est, q_now)
-                    if far is not None:
-                        # Out of reach whatever it is: the more useful report.
-                        self._report(est, "out_of_reach", far)
-                    else:
-                        self._report(
+                    problems.append(
+                        (est, "out_of_reach", far)
+                        if far is not None
+                        else (
                             est,
                             "not_perceivable",
                             f"{_label(est)}: perception is not confident enough to act "
                             f"(confidence {est.confidence:.2f}, {reason}); not attempted",
                         )
-                    handled.append(np.asarray(est.position))
+                    )
                 candidates = []
-                for est in scene.objects:
-                    if self._in_bin(est) or any(
-                        np.linalg.norm(np.asarray(est.position)[:2] - p[:2]) < 0.03 for p in handled
-                    ):
-                        continue
+                for est in filter(fresh, scene.objects):
                     self._neighbours = neighbours_of(scene.objects, est)
                     problem = self._feasibility(est, q_now)
                     if problem is not None:
-                        self._report(est, *problem)
-                        handled.append(np.asarray(est.position))
+                        problems.append((est, *problem))
                         continue
                     clear = finger_clearance(self._plan_grasp(est, q_now), self._neighbours)
                     distance = float(np.linalg.norm(np.asarray(est.position)[:2]))
-                    candidates.append((clear < 0.0, distance, est))
+                    candidates.append((clear < 0.0, -clear if clear < 0.0 else distance, est))
                 if not candidates:
+                    if problems and not last_look:
+                        last_look = True  # one more look before the reports are final
+                        continue
+                    for est, code, message in problems:
+                        self._report(est, code, message)
                     break
-                # Objects whose grasp clears every neighbour first, nearest first: a blocked one
-                # may be free once its neighbours are sorted.
+                last_look = False
+                # Objects whose grasp clears every neighbour first, nearest first; then the
+                # blocked ones, least blocked first: a blocked one may be free once its
+                # neighbours are sorted.
                 est = min(candidates, key=lambda c: (c[0], c[1]))[2]
                 self._target = est
                 self._neighbours = neighbours_of(scene.objects, est)
@@ -914,14 +967,20 @@ class Supervisor:
         )
         return self._outcome
 
+    def _bin_of(self, est: Any) -> BinSpec | None:
+        """The bin whose footprint an estimate lies in, if any."""
+        p = np.asarray(est.position)
+        for b in self.scenario.bins:
+            if (
+                abs(p[0] - b.position[0]) < 0.5 * b.size[0]
+                and abs(p[1] - b.position[1]) < 0.5 * b.size[1]
+            ):
+                return b
+        return None
+
     def _in_bin(self, est: Any) -> bool:
         """Whether an estimate lies inside a bin's footprint (already sorted)."""
-        p = np.asarray(est.position)
-        return any(
-            abs(p[0] - b.position[0]) < 0.5 * b.size[0]
-            and abs(p[1] - b.position[1]) < 0.5 * b.size[1]
-            for b in self.scenario.bins
-        )
+        return self._bin_of(est) is not None
 
     def _report_scene(self, reason: str) -> None:
         io = self._io
@@ -972,7 +1031,13 @@ class Supervisor:
             self._enter(Phase.GRASP, object=label, attempt=attempt)
             alternative = attempt > 0 or self.reanalysing(Phase.GRASP)
             self._abandon = False
-            grasp = yield from self._grasp(est, alternative)
+            try:
+                grasp = yield from self._grasp(est, alternative)
+            except (InfeasibleTask, NoSolutionFound) as err:
+                # A re-perceived estimate the planner cannot grasp or reach (a misperception,
+                # or the object moved away): this attempt fails, the next one looks again.
+                self._event("grasp_aborted", reason=f"{type(err).__name__}: {err}")
+                grasp = None
             self._record(Phase.GRASP, grasp is not None)
             if grasp is None:
                 if self._abandon:
@@ -1002,6 +1067,7 @@ class Supervisor:
                 return None
             self._enter(Phase.DELIVERY, object=label, bin=bin_spec.name)
             yield from self._release()
+            self._placed[bin_spec.name].append(self._released_footprint(est, grasp))
             return est, bin_spec
         self._outcome.failed.append(label)
         return None
@@ -1038,7 +1104,18 @@ class Supervisor:
             self._target = est
             grasp = self._plan_grasp(est, io.sensors().q, alternative)
             yield from self._move_tcp(PoseTarget.from_matrix(grasp.T_pregrasp), 1.0)
-        yield from self._line(grasp.T_grasp, self.config.descent_speed)
+        for _ in range(3):
+            est, moved_to = yield from self._descend(est, grasp, alternative)
+            if moved_to is None:
+                break
+            # The object moved under the hand: up to its new pre-grasp, settle over it again.
+            grasp = moved_to
+            yield from self._move_tcp(PoseTarget.from_matrix(grasp.T_pregrasp), 1.5)
+            est = yield from self._track_over(est, grasp, alternative)
+            grasp = self._plan_grasp(est, io.sensors().q, alternative)
+        else:
+            self._event("grasp_failed", stage="descent", reason="the object kept moving")
+            return None
         force = self._grip_force(est, grasp)
         force = float(
             np.clip(
@@ -1079,6 +1156,63 @@ class Supervisor:
                 return None
         self._event("grasped", force=force, width=s.gripper_width)
         return grasp
+
+    def _descend(self, est: Any, grasp: Grasp, alternative: bool) -> Step[tuple[Any, Any]]:
+        """The straight descent to the grasp, watched by the wrist camera.
+
+        Returns ``(estimate, None)`` on arrival. When the object moves by more than
+        ``moved_threshold`` while the fingertips are still above its top, the descent stops at
+        once: the first corrected command sends the hand to the new pre-grasp, and the result
+        is ``(new estimate, new grasp)``. Below that the fingers hide the object from the
+        camera and the descent finishes unwatched (the grasp check catches a miss).
+        """
+        io = self._io
+        assert io is not None
+        s = io.sensors()
+        start = self.arm.mpc.tcp_pose(s.q, s.gripper_width).translation
+        speed = self.config.descent_speed * self._speed()
+        line = LinearMove(start, grasp.T_grasp[:3, 3], grasp.T_grasp[:3, :3], io.time, v_max=speed)
+        self.arm.set_target(line, min(self._speed(), 1.0))
+        final = PoseTarget.from_matrix(grasp.T_grasp)
+        height = object_height(est.shape, est.size, est.lying)
+        watch_above = float(est.position[2]) + 0.5 * height + PAD_HALF_HEIGHT  # TCP height [m]
+        end = io.time + line.duration + 1.5
+        period = max(self.config.perception_period - self.config.perception_delay, 0.0)
+
+        def arrived() -> bool:
+            s = io.sensors()
+            if np.linalg.norm(s.v) > 0.05 or not line.done(io.time):
+                return False
+            e = self.arm.mpc.pose_error(s.q, final, s.gripper_width)
+            return bool(np.linalg.norm(e[:3]) < 0.002 and np.linalg.norm(e[3:]) < 0.02)
+
+        while io.time < end and not arrived():
+            s = io.sensors()
+            tcp_z = float(self.arm.mpc.tcp_pose(s.q, s.gripper_width).translation[2])
+            if tcp_z < watch_above:
+                yield from self._advance(end - io.time, arrived)
+                break
+            t_frame = io.time
+            _, scene = yield from self._perceive(C.WRIST_CAMERA)
+            seen = self._nearest(scene, est, 0.05) if scene.ok else None
+            if seen is not None:
+                moved = float(
+                    np.linalg.norm(np.asarray(seen.position)[:2] - np.asarray(est.position)[:2])
+                )
+                if moved > self.config.moved_threshold:
+                    try:
+                        regrasp = self._plan_grasp(seen, io.sensors().q, alternative)
+                    except InfeasibleTask:
+                        regrasp = None
+                    if regrasp is not None:
+                        self._target = seen
+                        self.arm.set_target(PoseTarget.from_matrix(regrasp.T_pregrasp))
+                        latency = io.time - t_frame
+                        self._outcome.reaction_latencies.append(latency)
+                        self._event("target_moved", moved=moved, latency=latency, stage="descent")
+                        return seen, regrasp
+            yield from self._advance(period, arrived)
+        return est, None
 
     def _closed(self, force: float) -> bool:
         s = self._io.sensors() if self._io else None
@@ -1185,43 +1319,118 @@ class Supervisor:
         return est
 
     # ------------------------------------------------------------------ phase 3
-    def _place_pose(self, est: Any, bin_spec: BinSpec) -> FloatArray:
-        """Where to release the object in its bin: TCP pose (4×4) [m].
+    def _place_pose(self, est: Any, bin_spec: BinSpec, grasp: Grasp) -> FloatArray:
+        r"""Where to release the object in its bin: TCP pose (4×4) [m].
 
-        The hand turns its closing axis to the bin's y axis. Its fingers span that axis, so
-        objects are lined up along x: the first toward one wall, the second toward the other,
-        then the middle. The object's bottom is ``place_clearance`` above the bin floor.
+        A search over TCP positions on a 1 cm grid inside the bin and two closing axes (the
+        bin's x and y): the open hand must clear the walls (the bin is axis aligned, so they
+        are bounds) and what is in the bin already
+        (the objects placed this episode and those the last overhead frame saw there) by
+        5 mm, and so must the object. Among the poses that clear, the one farthest from the
+        bin's centre (packing from the corners leaves room for the next object); when none
+        does, the object is set on top of a flat-topped object in the way instead (stacked).
+        The object's bottom is ``place_clearance`` above the bin floor (or above the top it
+        stacks on).
         """
         io = self._io
         assert io is not None
         s = io.sensors()
-        # The fingers close along the bin's y axis (the half turn nearest to the hand's yaw),
-        # so that every object in the bin is lined up along its x axis, clear of the walls.
         yaw_now = closing_yaw_of(self.arm.mpc.tcp_pose(s.q, s.gripper_width).rotation)
-        yaw = math.pi / 2 + math.pi * round((yaw_now - math.pi / 2) / math.pi)
-        R = top_grasp_rotation(yaw)
-        slot = self._slot[bin_spec.name]
-        self._slot[bin_spec.name] += 1
-        inner = 0.5 * min(bin_spec.size[0], bin_spec.size[1]) - bin_spec.wall
-        radius = neighbour_radius(est)
-        reach = max(inner - radius - 0.005, 0.0)
-        offset = (reach, -reach, 0.0)[slot % 3]
-        x_axis = np.array([R[0, 0], R[1, 0], 0.0])
-        x_axis /= max(float(np.linalg.norm(x_axis)), 1e-9)
-        # height of the TCP above the object's bottom (the object hangs below the TCP)
         height = object_height(est.shape, est.size, est.lying)
-        tcp_above_bottom = min(0.5 * height, height - 0.3 * 0.00925)
-        T = np.eye(4)
-        T[:3, :3] = R
-        T[:2, 3] = np.asarray(bin_spec.position) + offset * x_axis[:2]
-        T[2, 3] = bin_spec.wall + self.config.place_clearance + tcp_above_bottom
-        return T
+        # the object hangs below the TCP as it was grasped
+        tcp_above_bottom = float(grasp.T_grasp[2, 3]) - (float(est.position[2]) - 0.5 * height)
+        # the object's yaw relative to the hand's closing axis stays as grasped
+        relative_yaw = float(est.yaw) - closing_yaw_of(grasp.T_grasp[:3, :3])
+        footprint = neighbour_of(est)
+        inside = self._placed[bin_spec.name] + self._bin_seen.get(bin_spec.name, [])
+        opening = min(grasp.width + 0.01, self.limits.gripper_width_max)  # as _release opens
+        floor = bin_spec.wall + self.config.place_clearance
+        rim = bin_spec.size[2]
+        # the free interior, less the 5 mm margin, around the bin's centre (the bin is axis
+        # aligned, so walls are simple bounds)
+        free = 0.5 * np.asarray(bin_spec.size[:2]) - bin_spec.wall - 0.005
+        steps = [np.arange(-f, f + 1e-9, 0.01) for f in free]
+        best: tuple[tuple[float, ...], FloatArray] | None = None
+        for axis in (0, 1):  # the closing axis along the bin's x or y
+            # the half turn nearest to the hand's yaw (the least wrist motion)
+            axis_yaw = 0.5 * math.pi * axis
+            yaw = axis_yaw + math.pi * round((yaw_now - axis_yaw) / math.pi)
+            R = top_grasp_rotation(yaw)
+            obj_yaw = yaw + relative_yaw
+            if footprint.half_extents is None:
+                obj_half = np.full(2, footprint.radius)
+            else:
+                c, s_ = abs(math.cos(obj_yaw)), abs(math.sin(obj_yaw))
+                hx, hy = footprint.half_extents
+                obj_half = np.array([c * hx + s_ * hy, s_ * hx + c * hy])
+            # the two pads' outer extents from the TCP, along (closing, other) axes
+            pad_reach = np.array([0.5 * opening + PAD_THICKNESS, PAD_HALF_X])
+            hand_half = pad_reach if axis == 0 else pad_reach[::-1]
+            for dx in steps[0]:
+                for dy in steps[1]:
+                    d = np.array([dx, dy])
+                    if np.any(np.abs(d) + obj_half > free):
+                        continue  # the object would touch a wall
+                    xy = np.asarray(bin_spec.position) + d
+                    obj = dataclasses.replace(
+                        footprint, position=np.array([xy[0], xy[1], 0.0]), yaw=obj_yaw
+                    )
+                    # what the object would land on: the tallest neighbour under it
+                    under = [n for n in inside if footprint_gap(obj, n) < 0.005]
+                    if not all(n.flat for n in under):
+                        continue  # nothing is set on a round top: it would roll off
+                    bottom = max([floor] + [n.top + self.config.place_clearance for n in under])
+                    z_tcp = bottom + tcp_above_bottom
+                    if z_tcp - PAD_HALF_HEIGHT < rim and np.any(np.abs(d) + hand_half > free):
+                        continue  # a pad would touch a wall
+                    if z_tcp + HAND_CLEARANCE < rim:
+                        continue  # the hand's body would reach into the bin
+                    T = np.eye(4)
+                    T[:3, :3] = R
+                    T[:2, 3] = xy
+                    T[2, 3] = z_tcp
+                    clear = hand_clearance(T, opening, inside)
+                    stacked = bottom - floor
+                    # clear first, then not stacked (or stacked lowest), then far from the centre
+                    blocked = -clear if clear < 0.0 else 0.0
+                    key = (float(clear < 0.0), blocked, stacked, -math.hypot(dx, dy))
+                    if best is None or key < best[0]:
+                        best = (key, T)
+        if best is None:  # the object does not fit in the bin at all: set it on the centre
+            T = np.eye(4)
+            T[:3, :3] = top_grasp_rotation(yaw_now)
+            T[:2, 3] = bin_spec.position
+            T[2, 3] = floor + tcp_above_bottom
+            return T
+        return best[1]
+
+    def _released_footprint(self, est: Any, grasp: Grasp) -> Neighbour:
+        """Where an object released at ``self._last_place`` lies (as far as the robot knows)."""
+        T = self._last_place
+        height = object_height(est.shape, est.size, est.lying)
+        bottom = float(T[2, 3]) - (float(grasp.T_grasp[2, 3]) - float(est.position[2]))
+        bottom -= 0.5 * height + self.config.place_clearance  # it falls onto what is under it
+        relative_yaw = float(est.yaw) - closing_yaw_of(grasp.T_grasp[:3, :3])
+        position = np.array([T[0, 3], T[1, 3], bottom + 0.5 * height])
+        return dataclasses.replace(
+            neighbour_of(est),
+            position=position,
+            top=bottom + height,
+            yaw=closing_yaw_of(T[:3, :3]) + relative_yaw,
+        )
 
     def _transport(self, est: Any, grasp: Grasp, bin_spec: BinSpec) -> Step[bool]:
         io = self._io
         assert io is not None
         s = io.sensors()
-        T_place = self._place_pose(est, bin_spec)
+        T_place = self._place_pose(est, bin_spec, grasp)
+        self._event(
+            "place_planned",
+            bin=bin_spec.name,
+            position=[round(float(x), 4) for x in T_place[:3, 3]],
+            closing_yaw=round(closing_yaw_of(T_place[:3, :3]), 3),
+            occupants=len(self._placed[bin_spec.name]) + len(self._bin_seen.get(bin_spec.name, [])),
+        )
         T_above = T_place.copy()
         T_above[2, 3] = T_place[2, 3] + bin_spec.size[2] + self.config.above_bin
         self._last_place = T_place

@@ -1,0 +1,123 @@
+"""Tests of the grasp planner's geometry: pinch heights, footprints and hand clearance."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
+
+from adaptarm.controller.grasp import (
+    HAND_CLEARANCE,
+    PAD_HALF_HEIGHT,
+    Neighbour,
+    finger_clearance,
+    footprint_gap,
+    hand_clearance,
+    plan_top_grasp,
+)
+from adaptarm.errors import ConfigError, InfeasibleTask
+from adaptarm.models.catalog import Shape
+
+
+def _outline(n: Neighbour, k: int = 720) -> np.ndarray:
+    """Points on a footprint's boundary (k of them)."""
+    if n.half_extents is None:
+        a = np.linspace(0.0, 2 * math.pi, k, endpoint=False)
+        return n.position[:2] + n.radius * np.c_[np.cos(a), np.sin(a)]
+    hx, hy = n.half_extents
+    t = np.linspace(-1.0, 1.0, k // 4)
+    local = np.vstack(
+        [np.c_[hx * t, np.full_like(t, hy)], np.c_[hx * t, np.full_like(t, -hy)]]
+        + [np.c_[np.full_like(t, hx), hy * t], np.c_[np.full_like(t, -hx), hy * t]]
+    )
+    c, s = math.cos(n.yaw), math.sin(n.yaw)
+    return n.position[:2] + local @ np.array([[c, s], [-s, c]])
+
+
+def _inside(n: Neighbour, points: np.ndarray) -> np.ndarray:
+    d = points - n.position[:2]
+    if n.half_extents is None:
+        return np.linalg.norm(d, axis=1) < n.radius
+    c, s = math.cos(n.yaw), math.sin(n.yaw)
+    local = d @ np.array([[c, s], [-s, c]]).T
+    return np.all(np.abs(local) < np.asarray(n.half_extents), axis=1)
+
+
+footprints = st.builds(
+    lambda x, y, r, hx, hy, yaw, rect: Neighbour(
+        position=np.array([x, y, 0.0]),
+        radius=math.hypot(hx, hy) if rect else r,
+        top=0.05,
+        half_extents=(hx, hy) if rect else None,
+        yaw=yaw,
+    ),
+    st.floats(-0.1, 0.1),
+    st.floats(-0.1, 0.1),
+    st.floats(0.005, 0.05),
+    st.floats(0.003, 0.05),
+    st.floats(0.003, 0.05),
+    st.floats(-math.pi, math.pi),
+    st.booleans(),
+)
+
+
+@settings(max_examples=150, deadline=None)
+@given(footprints, footprints)
+def test_footprint_gap_matches_the_outlines(a, b):
+    """A positive gap is the distance between the outlines; overlap gives a negative gap."""
+    gap = footprint_gap(a, b)
+    pa, pb = _outline(a), _outline(b)
+    nearest = float(np.min(np.linalg.norm(pa[:, None, :] - pb[None, :, :], axis=2)))
+    overlapping = bool(_inside(a, pb).any() or _inside(b, pa).any())
+    if overlapping:
+        assert gap <= 1e-3
+    elif gap > 1e-3:
+        # the outlines are sampled every ≤ 0.5 mm, so their distance is within 1 mm
+        assert abs(gap - nearest) < 1e-3
+    assert footprint_gap(b, a) == pytest.approx(gap, abs=1e-12)
+
+
+def test_pinch_height_spans_low_to_high():
+    """0 pinches as low as the hand allows, 1 just below the top; others lie between."""
+    size = (0.05, 0.04, 0.07)
+    p = (0.4, 0.0, 0.035)
+    z = [plan_top_grasp(Shape.BOX, size, p, 0.0, pinch_height=h).T_grasp[2, 3] for h in (0, 0.5, 1)]
+    top = 0.07
+    assert z[0] == pytest.approx(max(0.035, top - HAND_CLEARANCE + 0.008))
+    assert z[2] == pytest.approx(top - 0.3 * PAD_HALF_HEIGHT)
+    assert z[0] < z[1] < z[2]
+    with pytest.raises(ConfigError, match="pinch_height"):
+        plan_top_grasp(Shape.BOX, size, p, 0.0, pinch_height=1.5)
+
+
+def test_a_high_pinch_clears_a_lower_neighbour():
+    """Fingertips above a touching lower box clear it; a low pinch would hit it."""
+    tall = (0.05, 0.04, 0.07)  # pinched across its 40 mm y extent
+    p = (0.4, 0.0, 0.035)
+    low_box = Neighbour(
+        position=np.array([0.4, -0.045, 0.025]), radius=0.035, top=0.05, half_extents=(0.025, 0.025)
+    )
+    low = plan_top_grasp(Shape.BOX, tall, p, 0.0, closing_yaw=None, hand_yaw=math.pi / 2)
+    high = plan_top_grasp(Shape.BOX, tall, p, 0.0, hand_yaw=math.pi / 2, pinch_height=1.0)
+    assert finger_clearance(low, [low_box]) < 0.0
+    assert finger_clearance(high, [low_box]) >= 0.0
+
+
+def test_hand_clearance_ignores_what_lies_below_the_hand():
+    """A neighbour counts only where its top reaches a part of the hand."""
+    T = np.eye(4)
+    T[:3, :3] = np.diag([1.0, -1.0, -1.0])
+    T[:3, 3] = (0.0, 0.0, 0.2)
+    under_pad = Neighbour(position=np.array([0.0, 0.045, 0.0]), radius=0.01, top=0.1)
+    assert hand_clearance(T, 0.06, [under_pad]) == math.inf
+    reaching = Neighbour(position=np.array([0.0, 0.045, 0.0]), radius=0.01, top=0.25)
+    assert hand_clearance(T, 0.06, [reaching]) < 0.0
+
+
+def test_too_wide_objects_are_reported():
+    """No side fits between the fingers: an InfeasibleTask with the numbers."""
+    with pytest.raises(InfeasibleTask, match="98 mm wide"):
+        plan_top_grasp(Shape.BOX, (0.098, 0.12, 0.05), (0.4, 0.0, 0.025), 0.0)
