@@ -9,7 +9,8 @@ JSON, then a table with each target (issue 3) and whether it was met:
   p50 ≤ 2 ms, p99 ≤ 10 ms;
 * the closed loop in MuJoCo (``ArmController`` in the ``default`` scenario) reaching seeded
   targets: MPC rate ≥ 100 Hz in simulated time, final TCP error ≤ 2 mm and ≤ 1° (as in the tests);
-* one IK step p50 ≤ 60 µs; one grip-force QP p50 ≤ 50 µs; one planner query in the ``cluttered``
+* one IK step p50 ≤ 60 µs; one grip-force allocation p50 ≤ 50 µs (the pinch's closed form; the
+  QP path is timed too, as reference); one planner query in the ``cluttered``
   scenario p50 ≤ 200 ms; one Ruckig update (no target; reported).
 
 ``--quick`` runs fewer repeats, targets and queries (about a minute); the figures are noisier.
@@ -75,6 +76,7 @@ def _mpc_description(mpc: TcpMpc) -> dict[str, Any]:
         "horizon_s": cfg.duration,
         "tick_s": cfg.tick,
         "solver": "HPIPM via casadi.conic (RTI: one QP per tick), mode 'speed'",
+        "max_iter": cfg.max_iter,
         "qp_variables": int(mpc._n_var),
         "qp_constraint_rows": len(mpc._lba),
     }
@@ -113,6 +115,7 @@ def _time_mpc_ticks(
     return {
         "solve": timing,
         "iterations_median": float(np.median(iterations[warmup:])),
+        "iterations_max": int(np.max(iterations[warmup:])),
         "statuses": statuses,
     }
 
@@ -377,12 +380,24 @@ def bench_grip_qp(repeats: int) -> dict[str, Any]:
 
     solve = time_calls(solve_only, repeats=repeats, warmup=50)
     build = time_calls(lambda: build_grip_allocation(tasks[0]), repeats=repeats, warmup=50)
+    index["i"] = 0
+
+    def qp_only() -> None:
+        solve_grip(problems[index["i"] % len(problems)], qp=qp, closed_form=False)
+        index["i"] += 1
+
+    reference = time_calls(qp_only, repeats=repeats, warmup=50)
     return {
         "item": "grip_qp",
-        "what": "build_grip_allocation + solve_grip (proxsuite dense, 6 variables, 4 facets)",
+        "what": (
+            "build_grip_allocation + solve_grip (pinch: exact closed form; the proxsuite dense "
+            "QP, 6 variables, 4 facets, as reference)"
+        ),
+        "statuses": sorted({solve_grip(p, qp=qp).status for p in problems}),
         "build_and_solve": timing,
         "solve_only": solve,
         "build_only": build,
+        "qp_reference_solve": reference,
         "goal_median_ms": 0.050,
     }
 
@@ -500,6 +515,7 @@ def main(argv: list[str] | None = None) -> dict[str, Any]:
     row("grip QP (build + solve)", _us(grip), "µs", "p50 ≤ 50", grip["median_ms"] <= 0.050)
     row("  grip solve only", _us(by["grip_qp"]["solve_only"]), "µs")
     row("  grip build only", _us(by["grip_qp"]["build_only"]), "µs")
+    row("  grip QP solve (reference path)", _us(by["grip_qp"]["qp_reference_solve"]), "µs")
     row("Ruckig update (new target)", _us(by["ruckig_update"]["update"]), "µs")
     plan = by["planner"]
     cells = (f"{plan['median_ms']:.1f}", f"{plan['p99_ms']:.1f}")

@@ -42,6 +42,9 @@ of the normals, :math:`f_{n,2} - f_{n,1} = L_a`; hence
 :math:`f_{n,1} = \max(f_{t,1}/\mu,\; f_{t,2}/\mu - L_a)`, :math:`f_{n,2} = f_{n,1} + L_a`. In the
 symmetric case with a purely tangential load this is
 :math:`f_n = s\, m \lVert a - g \rVert / (2\mu)`.
+
+:func:`solve_grip` uses that closed form (exactly the QP's optimum: the regularised components
+are fixed by the balance or zero) for such pinches, and the QP for every other geometry.
 """
 
 from __future__ import annotations
@@ -49,7 +52,7 @@ from __future__ import annotations
 import functools
 import math
 from dataclasses import dataclass, field
-from typing import NamedTuple
+from typing import NamedTuple, NoReturn
 
 import numpy as np
 import numpy.typing as npt
@@ -250,6 +253,7 @@ class GripTask:
         wrench[3:, :6] = np.concatenate(skews @ frames, axis=1)
         wrench.setflags(write=False)
         object.__setattr__(self, "_wrench", wrench)
+        object.__setattr__(self, "_pinch", _pinch(points, normals, frames, self.mass * a_minus_g))
 
     @classmethod
     def from_material(cls, material: Material, mass: float, **kwargs: object) -> GripTask:
@@ -326,7 +330,7 @@ class GripSolution(NamedTuple):
         force_margin: ``force_limit / squeeze_force`` (≥ 1): headroom before a limit [-].
         friction_usage: ``‖f_t‖ / (μ f_n)`` per finger (≤ 1 inside the cone) [-].
         wrench_residual: ``‖A x − b‖_∞`` [N, N m].
-        status: proxsuite's status.
+        status: ``"CLOSED_FORM"`` (the on-axis pinch, solved exactly) or proxsuite's status.
     """
 
     forces: FloatArray
@@ -372,6 +376,48 @@ def _contact_frames(normals: FloatArray, load: FloatArray) -> FloatArray:
     return np.array(rows).transpose(0, 2, 1)
 
 
+class _Pinch(NamedTuple):
+    """What the closed form of an on-axis pinch needs, per unit safety margin.
+
+    Attributes:
+        axial: Axial load m (a − g)·â [N] (â = −n₁, from finger 2 to finger 1).
+        tangential: Each finger's friction force (f_t1, f_t2) in its contact frame [N], fixed by
+            the force and moment balance alone.
+    """
+
+    axial: float
+    tangential: tuple[tuple[float, float], tuple[float, float]]
+
+
+def _pinch(
+    points: FloatArray, normals: FloatArray, frames: FloatArray, load: FloatArray
+) -> _Pinch | None:
+    r"""The closed form's data for contacts on one axis through the centre of mass, else None.
+
+    With both contacts on the axis :math:`\hat a` (:math:`p_i = s_i \hat a`, :math:`s_1 > 0 > s_2`)
+    and normals :math:`\mp\hat a`, the four friction components are fixed by the two tangential
+    force rows and the two moment rows: :math:`f_{t,1} = -s_2 L_t / (s_1 - s_2)`,
+    :math:`f_{t,2} = s_1 L_t / (s_1 - s_2)` (vectors, :math:`L_t` the load's part across the
+    axis); nothing resists a moment about the axis, and none is applied.
+    """
+    axis = -normals[0]
+    if np.max(np.linalg.norm(np.cross(points, axis), axis=1)) > 1e-9:
+        return None
+    if np.linalg.norm(normals[1] - axis) > 1e-9:
+        return None
+    s1, s2 = float(points[0] @ axis), float(points[1] @ axis)
+    if not s1 > 0.0 > s2:
+        return None
+    axial = float(load @ axis)
+    across = load - axial * axis
+    shares = (-s2 / (s1 - s2), s1 / (s1 - s2))
+    tangential = tuple(
+        (float(c * across @ frames[i][:, 0]), float(c * across @ frames[i][:, 1]))
+        for i, c in enumerate(shares)
+    )
+    return _Pinch(axial, tangential)  # type: ignore[arg-type]
+
+
 @functools.cache
 def _facets(k: int) -> FloatArray:
     """Facet normals (cos θ_j, sin θ_j, 0), θ_j = π/k + 2πj/k: edge θ = 0 along t1."""
@@ -397,6 +443,8 @@ class _Layout:
         torsion_entries: list[int] = []  # flat indices of the ±μ_c/γ entries (the τ columns)
         torsion_signs: list[float] = []
         facet = _facets(k)
+        # (cos θ_j, sin θ_j) as floats, for the closed form's support function of the pyramid.
+        self.facet_dirs = [(float(c), float(d)) for c, d, _ in facet.tolist()]
         for i in range(2):
             for j, sign in enumerate(signs):
                 block = range(i * rows + j * k, i * rows + (j + 1) * k)
@@ -594,10 +642,17 @@ def _solution(problem: GripProblem, x: FloatArray, status: str, balance: float) 
     )
 
 
-def solve_grip(problem: GripProblem, *, qp: GripQp | None = None) -> GripSolution:
+def solve_grip(
+    problem: GripProblem, *, qp: GripQp | None = None, closed_form: bool = True
+) -> GripSolution:
     """Solve the grip-force QP, or explain why the object cannot be held.
 
-    The QP is first solved without the two force-limit rows: if that optimum stays
+    For the parallel-jaw pinch (both contacts on one axis through the centre of mass, inward
+    normals along it: the default geometry) the QP's optimum is computed in closed form
+    (:func:`_closed_form`), exactly and without an iterative solver; its wrench balance and
+    facets are still checked, and the QP decides should they ever fail.
+
+    Otherwise the QP is first solved without the two force-limit rows: if that optimum stays
     under ``force_limit`` it is also the optimum of the limited problem, so the common case costs
     one solve. Otherwise, for contacts on one axis through the centre of mass, that optimum's
     squeeze is also the least possible largest normal force (the other finger's force is fixed by
@@ -605,11 +660,14 @@ def solve_grip(problem: GripProblem, *, qp: GripQp | None = None) -> GripSolutio
     is tried before giving up.
 
     Args:
-        problem: From :func:`build_grip_allocation`.
+        problem: From :func:`build_grip_allocation`. The closed form reads its task,
+            configuration and force limit; the QP its matrices.
         qp: Solver to re-use between calls; a fresh one if ``None``.
+        closed_form: Use the closed form where the geometry allows it; ``False`` always solves
+            the QP (the reference the tests compare the closed form with).
 
     Returns:
-        The contact forces.
+        The contact forces; ``status`` is ``"CLOSED_FORM"`` or proxsuite's status.
 
     Raises:
         GripInfeasible: ``too_fragile`` or ``grip_force_limit`` when the required squeeze per
@@ -617,6 +675,16 @@ def solve_grip(problem: GripProblem, *, qp: GripQp | None = None) -> GripSolutio
             contacts cannot balance the load's moment whatever the squeeze.
         NoSolutionFound: If proxsuite fails for another reason.
     """
+    pinch: _Pinch | None = problem.task._pinch if closed_form else None  # type: ignore[attr-defined]
+    if pinch is not None:
+        x = _closed_form(problem, pinch)
+        balance, facets = _residual(problem, x)
+        if max(balance, facets) <= _BALANCE_TOL:
+            i1, i2 = problem.normal_index
+            required = max(float(x[i1]), float(x[i2]))
+            if required <= problem.force_limit * (1.0 + 1e-9):
+                return _solution(problem, x, "CLOSED_FORM", balance)
+            _raise_limit(problem, required)
     qp = qp or GripQp(problem.config.eps_abs)
     i1, i2 = problem.normal_index
     args = (problem.H, problem.c, problem.A, problem.b)
@@ -627,12 +695,49 @@ def solve_grip(problem: GripProblem, *, qp: GripQp | None = None) -> GripSolutio
     required = max(float(x[i1]), float(x[i2]))
     if required <= problem.force_limit * (1.0 + 1e-9):
         return _solution(problem, x, status, balance)
-    task, config = problem.task, problem.config
-    if required_squeeze_force(task, config) is None:
+    if required_squeeze_force(problem.task, problem.config) is None:
         x_b, status_b = qp.solve(*args, problem.G, problem.h)
         balance_b, facets_b = _residual(problem, x_b)
         if status_b == "PROXQP_SOLVED" and max(balance_b, facets_b) <= _BALANCE_TOL:
             return _solution(problem, x_b, status_b, balance_b)
+    _raise_limit(problem, required)
+
+
+def _closed_form(problem: GripProblem, pinch: _Pinch) -> FloatArray:
+    r"""The grip QP's exact optimum for an on-axis pinch (see :func:`_pinch`).
+
+    Written out by hand because no QP library exploits this structure: with the friction
+    components fixed by the balance, :math:`f_{n,2} = f_{n,1} + L_a` leaves one free variable,
+    and the QP becomes :math:`\min 	frac12 (f_{n,1}^2 + (f_{n,1} + L_a)^2)` over
+    :math:`f_{n,1} \ge \ell_1,\ f_{n,1} + L_a \ge \ell_2` with
+    :math:`\ell_i = \max(0, \max_j d_j^	op f_{t,i}) / (\mu\cos(\pi/k))` (the facets; the
+    torsion, whose only cost is :math:`\epsilon	au^2` and which only tightens the facets, is 0).
+    Its minimum is :math:`f_{n,1} = \max(\ell_1,\ \ell_2 - L_a,\ -L_a/2)`. The regularisation
+    :math:`\epsilon` changes nothing: the components it weighs are fixed or zero.
+
+    Returns:
+        The QP's variables ``x`` (the layout of :class:`GripProblem`) [N], [N m].
+    """
+    config = problem.config
+    layout: _Layout = config._layout  # type: ignore[attr-defined]
+    margin = config.safety_margin
+    mu_c = problem.task.friction * layout.cos_half
+    axial = margin * pinch.axial  # [N]
+    x = [0.0] * layout.n
+    lows = []
+    for i, (u, w) in enumerate(pinch.tangential):
+        u, w = margin * u, margin * w  # [N]
+        support = max(c * u + d * w for c, d in layout.facet_dirs)
+        lows.append(max(support, 0.0) / mu_c)
+        x[3 * i], x[3 * i + 1] = u, w
+    f_n1 = max(lows[0], lows[1] - axial, -0.5 * axial)
+    x[2], x[5] = f_n1, f_n1 + axial
+    return np.array(x)
+
+
+def _raise_limit(problem: GripProblem, required: float) -> NoReturn:
+    """Raise that ``required`` [N] per finger exceeds the crush or the gripper's force limit."""
+    task, config = problem.task, problem.config
     if task.crush_force <= config.gripper_force_max:
         code, what = "too_fragile", f"its crush limit is {task.crush_force:g} N"
     else:
@@ -656,7 +761,7 @@ def _residual(problem: GripProblem, x: FloatArray) -> tuple[float, float]:
     return float(np.abs(gap).max()), float((problem.G[:-2] @ x).max())
 
 
-def _raise_unbalanced(problem: GripProblem, status: str) -> None:
+def _raise_unbalanced(problem: GripProblem, status: str) -> NoReturn:
     """Raise why the balance failed: an unresolvable moment, or a solver failure."""
     # Least squares without the cones: what no contact force at all can supply.
     x, *_ = np.linalg.lstsq(problem.A, problem.b, rcond=None)

@@ -44,12 +44,15 @@ Between ticks a joint impedance (:mod:`adaptarm.controller.impedance`) tracks th
 physics rate with RNEA feed-forward. A failed solve never sends garbage: the result is checked
 (finite, dynamics and bounds satisfied), and on failure the last good plan is used (status
 ``SHIFTED``); after ``max_failures`` failures in a row the controller holds the measured
-position (status ``HOLD``).
+position (status ``HOLD``). ``MpcConfig.max_iter`` caps HPIPM's iterations, which bounds a
+tick's time: a tick stopped there uses the last iterate, its states recomputed through the exact
+dynamics, if it keeps every bound and torque row (status ``INEXACT``).
 """
 
 from __future__ import annotations
 
 import enum
+import gc
 import math
 import time
 from dataclasses import dataclass, field
@@ -71,12 +74,16 @@ NQ = 7  # arm joints
 NX = 2 * NQ  # state (q, v)
 NU = NQ  # input: joint acceleration
 FEASIBILITY_TOL = 1e-5  # largest accepted constraint violation of a QP solution
+_HPIPM_MAX_ITER = 1  # HPIPM's return status "maximum number of iterations reached"
 
 
 class MpcStatus(enum.Enum):
     """Outcome of one MPC tick."""
 
     OK = "ok"  #: the QP was solved; the new plan is used
+    #: HPIPM stopped at ``max_iter``; its last iterate, rolled out through the exact dynamics,
+    #: keeps every bound and torque row and is used (a feasible, not yet optimal plan)
+    INEXACT = "inexact"
     SHIFTED = "shifted"  #: the QP failed; the last good plan (in time) is used
     HOLD = "hold"  #: too many failures in a row; the arm holds its measured position
 
@@ -101,7 +108,9 @@ class MpcConfig:
         limit_fraction: Fraction of libfranka's velocity, acceleration, jerk and torque limits
             used as hard bounds (tracking between ticks needs the rest).
         max_failures: Failed solves in a row before the controller holds position.
-        max_iter: HPIPM iteration limit per solve.
+        max_iter: HPIPM iteration limit per solve: it bounds a tick's time. A tick that reaches
+            it uses HPIPM's last iterate if that is feasible (status ``INEXACT``), otherwise
+            the last good plan (``SHIFTED``).
     """
 
     horizon: int = 20
@@ -118,7 +127,7 @@ class MpcConfig:
     q_margin: float = 0.05  # [rad]
     limit_fraction: float = 0.8
     max_failures: int = 5
-    max_iter: int = 30
+    max_iter: int = 10
 
     def __post_init__(self) -> None:
         if not (isinstance(self.horizon, int) and 20 <= self.horizon <= 200):
@@ -292,9 +301,10 @@ class MpcResult:
 
 @dataclass
 class MpcCounters:
-    """Per-run counts: solves, failures (plan shifted), holds, and every solve time [s]."""
+    """Per-run counts: solves, inexact solves, failures (plan shifted), holds, solve times [s]."""
 
     solves: int = 0
+    inexact: int = 0
     failures: int = 0
     holds: int = 0
     solve_times: list[float] = field(default_factory=list)
@@ -681,6 +691,40 @@ class TcpMpc:
         )
         return f"constraint violation {worst:.2e}" if worst > FEASIBILITY_TOL else ""
 
+    def _feasible_iterate(self, w: FloatArray, x0: FloatArray, dtau: FloatArray) -> str:
+        """Make HPIPM's last iterate ``w`` dynamically exact in place; why it is unusable, or "".
+
+        An interior-point iterate stopped early keeps its inequalities only approximately and
+        its dynamics rows not at all. The states are therefore recomputed from ``x0`` and the
+        iterate's accelerations through the exact double integrator (so the plan the inner loop
+        tracks has no defects), and then every bound of the QP (including the speed-scaled
+        velocities and the jerk step of u_0) and every linearised torque row must hold to
+        ``FEASIBILITY_TOL``.
+        """
+        if not math.isfinite(float(w @ w)):
+            return "iteration limit: non-finite iterate"
+        N, dt = self.N, self.config.dt
+        u = w[self._u_idx].reshape(N, NU)
+        x = np.empty((N + 1, NX))
+        x[0] = x0
+        # v_{k+1} = v_k + dt u_k and q_{k+1} = q_k + dt v_k + dt²/2 u_k, summed in closed form.
+        np.cumsum(dt * u, axis=0, out=x[1:, NQ:])
+        x[1:, NQ:] += x0[NQ:]
+        np.cumsum(dt * x[:-1, NQ:] + (0.5 * dt**2) * u, axis=0, out=x[1:, :NQ])
+        x[1:, :NQ] += x0[:NQ]
+        w[self._x_idx] = x.ravel()
+        rows = np.einsum("nij,nj->ni", dtau, np.concatenate([x[:-1], u], axis=1)).ravel()
+        lba, uba = self._lba[self._tau_row_idx], self._uba[self._tau_row_idx]
+        worst = max(
+            float((self._lbx - w).max()),
+            float((w - self._ubx).max()),
+            float((lba - rows).max()),
+            float((rows - uba).max()),
+        )
+        if worst > FEASIBILITY_TOL:
+            return f"iteration limit: iterate violates a constraint by {worst:.2e}"
+        return ""
+
     def _solve_qp(self) -> tuple[FloatArray, dict[str, Any]]:
         """Run HPIPM on the loaded data: the solution (a copy) and the solver's statistics."""
         # A fresh buffer per tick (≈ 16 µs): casadi 3.8.2's HPIPM interface needs a zeroed work
@@ -720,6 +764,29 @@ class TcpMpc:
         Returns:
             The tick's result; ``result.plan`` is what the inner loop must track from ``t``.
         """
+        # Python's cyclic garbage collector is kept out of the tick: a full collection of this
+        # process (≈ 50 000 tracked objects from MuJoCo, Pinocchio and CasADi) takes 18–30 ms,
+        # ten ticks' worth, and once every few thousand ticks it fell inside one. The tick
+        # allocates few tracked objects, so the collection merely runs after it. (An
+        # application can make those collections cheap with ``gc.freeze()`` after start-up.)
+        collecting = gc.isenabled()
+        gc.disable()
+        try:
+            return self._tick(t, q, v, target, width, speed)
+        finally:
+            if collecting:
+                gc.enable()
+
+    def _tick(
+        self,
+        t: float,
+        q: npt.ArrayLike,
+        v: npt.ArrayLike,
+        target: PoseReference,
+        width: float,
+        speed: float,
+    ) -> MpcResult:
+        """:meth:`solve` without the garbage collector's state handling."""
         t_start = time.perf_counter()
         cfg, N = self.config, self.N
         q = np.asarray(q, dtype=np.float64)
@@ -762,15 +829,22 @@ class TcpMpc:
 
         w, stats = self._solve_qp()
         iterations = int(stats.get("iter_count", 0) or 0)
-        problem = "" if stats.get("success", False) else str(stats.get("return_status", "failed"))
-        problem = problem or self._check(w, x0, u0_lb, u0_ub)
+        capped = False
+        if stats.get("success", False):
+            problem = self._check(w, x0, u0_lb, u0_ub)
+        elif stats.get("return_status") == _HPIPM_MAX_ITER:
+            capped = True
+            problem = self._feasible_iterate(w, x0, dtau)
+        else:
+            problem = str(stats.get("return_status", "failed"))
         self.counters.solves += 1
         if not problem:
             x = w[self._x_idx].reshape(-1, NX)
             u = w[self._u_idx].reshape(-1, NU)
             self.plan = MpcPlan(t0=t, dt=cfg.dt, x=x, u=u)
             self._failures = 0
-            status = MpcStatus.OK
+            status = MpcStatus.INEXACT if capped else MpcStatus.OK
+            self.counters.inexact += capped
         else:
             self._failures += 1
             self.counters.failures += 1
@@ -795,7 +869,7 @@ class TcpMpc:
             plan=plan,
             solve_time=elapsed,
             iterations=iterations,
-            solver_status=problem or "success",
+            solver_status=problem or ("iteration limit" if capped else "success"),
             position_error=_norm(err[:3]),
             orientation_error=_norm(err[3:]),
         )

@@ -387,11 +387,12 @@ class Residual:
     """Corrections a learned policy may add to the supervisor's references (all bounded).
 
     Attributes:
-        tcp_offset: Offset of the grasp TCP position (3) and of the release point (x, y) [m].
+        tcp_offset: Offset of the grasp TCP position (3) [m] (the release point is the bin
+            placement search's: an offset could put a pad into a wall).
         yaw: Offset of the grasp yaw [rad].
         grip_force: Offset of the squeeze force [N] (the crush limit still caps it).
-        speed_scale: Multiplier of the approach and transport speeds, in [0.5, 1.5] (above 1
-            only straight-line moves speed up; MPC and joint-path speeds stay at their limits).
+        speed_scale: Multiplier of the approach and transport speeds, in [0.5, 1.5] (capped
+            at 1: the nominal speeds are the safe ones).
     """
 
     tcp_offset: tuple[float, float, float] = (0.0, 0.0, 0.0)
@@ -445,6 +446,14 @@ def neighbour_of(est: Any) -> Neighbour:
         yaw=float(est.yaw),
         flat=est.shape == Shape.BOX or (est.shape == Shape.CYLINDER and not est.lying),
     )
+
+
+def _same_form(a: Any, b: Any) -> bool:
+    """Whether two estimates could be one object: shape, lying, dimensions (30 % or 1 cm)."""
+    if a.shape != b.shape or bool(a.lying) != bool(b.lying) or len(a.size) != len(b.size):
+        return False
+    pairs = zip(a.size, b.size, strict=True)
+    return all(abs(x - y) <= max(0.3 * max(x, y), 0.01) for x, y in pairs)
 
 
 def _label(est: Any) -> str:
@@ -565,8 +574,7 @@ class Supervisor:
 
     def _speed(self) -> float:
         slow = 0.5 if any(self.reanalysing(p) for p in (Phase.GRASP, Phase.TRANSPORT)) else 1.0
-        # Above 1 only the straight-line speeds grow; MPC and path speeds stay capped at 1.
-        return float(np.clip(slow * self._residual.speed_scale, 0.05, 1.5))
+        return float(np.clip(slow * self._residual.speed_scale, 0.05, 1.0))
 
     # ------------------------------------------------------------------ the low-level loop
     def _advance(self, seconds: float, until: Callable[[], bool] | None = None) -> Step[None]:
@@ -584,7 +592,8 @@ class Supervisor:
             if io.time >= self._deadline:
                 raise _Stop
             s = io.sensors()
-            tau = self.arm.step(io.time, s.q, s.v, s.gripper_width)
+            # The measured torques let the inner loop adapt to weakened drives.
+            tau = self.arm.step(io.time, s.q, s.v, s.gripper_width, tau_measured=s.tau)
             ref = self.arm.reference
             if ref is not None:
                 self.safety.check_command(io.time, q=ref[0], v=ref[1], a=ref[2], tau=tau)
@@ -667,7 +676,7 @@ class Supervisor:
             width = min(max(s.gripper_width, 0.0), self.limits.gripper_width_max)
             self.checker.set_finger_width(width)
         plan = self.planner.plan(s.q, q_goal)
-        speed = min(self.config.transport_speed * self._speed(), 1.0)
+        speed = self.config.transport_speed * self._speed()
         path = self.planner.time_plan(plan, speed=speed)
         for _ in range(4):
             peak = self._peak_tcp_speed(path, s.gripper_width)
@@ -1233,15 +1242,17 @@ class Supervisor:
 
         The overhead tracker's identity decides when both carry one; otherwise the nearest
         object of the same shape and material within ``radius`` [m] (another class nearby is
-        another object, not a misclassification).
+        another object, not a misclassification). Either way the new estimate must have the
+        same form (lying or not) and dimensions within 30 % or 1 cm: in clutter two touching
+        objects are sometimes seen as one, and acting on that would aim the hand between them.
         """
         if getattr(est, "track_id", -1) >= 0:
             same = [o for o in scene.objects if getattr(o, "track_id", -1) == est.track_id]
             if same:
-                return same[0]
+                return same[0] if _same_form(est, same[0]) else None
         best, dist = None, radius
         for other in scene.objects:
-            if other.material != est.material or other.shape != est.shape:
+            if other.material != est.material or not _same_form(est, other):
                 continue
             d = float(np.linalg.norm(np.asarray(other.position)[:2] - np.asarray(est.position)[:2]))
             if d < dist:
@@ -1464,9 +1475,12 @@ class Supervisor:
                 self._event("object_lost", stage="transport")
                 return False
             if not raised and s.fingers_valid and self._slipping(s):
-                # Slip: squeeze harder, within the crush and hand limits (once per transport).
+                # Slip: squeeze twice as hard (at least 5 N more), within the crush and hand
+                # limits (once per transport).
                 stronger = min(
-                    1.5 * self._grip.force, 0.9 * self._held_crush, self.limits.gripper_force_max
+                    max(2.0 * self._grip.force, self._grip.force + 5.0),
+                    0.9 * self._held_crush,
+                    self.limits.gripper_force_max,
                 )
                 if stronger > self._grip.force:
                     self._set_grip(

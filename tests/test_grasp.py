@@ -29,10 +29,13 @@ def _outline(n: Neighbour, k: int = 720) -> np.ndarray:
         return n.position[:2] + n.radius * np.c_[np.cos(a), np.sin(a)]
     hx, hy = n.half_extents
     t = np.linspace(-1.0, 1.0, k // 4)
-    local = np.vstack(
-        [np.c_[hx * t, np.full_like(t, hy)], np.c_[hx * t, np.full_like(t, -hy)]]
-        + [np.c_[np.full_like(t, hx), hy * t], np.c_[np.full_like(t, -hx), hy * t]]
-    )
+    edges = [
+        np.c_[hx * t, np.full_like(t, hy)],
+        np.c_[hx * t, np.full_like(t, -hy)],
+        np.c_[np.full_like(t, hx), hy * t],
+        np.c_[np.full_like(t, -hx), hy * t],
+    ]
+    local = np.vstack(edges)
     c, s = math.cos(n.yaw), math.sin(n.yaw)
     return n.position[:2] + local @ np.array([[c, s], [-s, c]])
 

@@ -13,12 +13,13 @@ from adaptarm.controller.grip import (
     GripConfig,
     GripInfeasible,
     GripQp,
+    GripSolution,
     GripTask,
     build_grip_allocation,
     required_squeeze_force,
     solve_grip,
 )
-from adaptarm.errors import ConfigError, InfeasibleTask
+from adaptarm.errors import ConfigError, InfeasibleTask, NoSolutionFound
 from adaptarm.models.catalog import load_catalog
 
 G = 9.81  # [m/s^2]
@@ -246,3 +247,113 @@ def test_solver_reuse_gives_same_answer() -> None:
     for a, b in zip(reused, fresh, strict=True):
         np.testing.assert_allclose(a, b, atol=1e-7)
     assert math.isfinite(float(np.sum(reused)))
+
+
+def _outcome(problem, closed_form: bool):
+    """The solution, or the GripInfeasible raised, of one path of solve_grip."""
+    try:
+        return solve_grip(problem, qp=GripQp(), closed_form=closed_form)
+    except (GripInfeasible, NoSolutionFound) as err:
+        return err
+
+
+@settings(max_examples=300, deadline=None, derandomize=True)
+@given(
+    mass=st.floats(min_value=0.05, max_value=3.0),
+    mu=st.floats(min_value=0.1, max_value=1.5),
+    crush=st.floats(min_value=2.0, max_value=150.0),
+    hand=st.floats(min_value=10.0, max_value=150.0),
+    accel=st.lists(st.floats(min_value=-5.0, max_value=5.0), min_size=3, max_size=3),
+    axis=st.lists(st.floats(min_value=-1.0, max_value=1.0), min_size=3, max_size=3).filter(
+        lambda a: np.linalg.norm(a) > 0.1
+    ),
+    along=st.floats(min_value=-0.4, max_value=0.4),
+    width=st.floats(min_value=0.01, max_value=0.08),
+    k=st.sampled_from([3, 4, 5, 8]),
+    patch=st.sampled_from([0.0, 0.01]),
+    margin=st.floats(min_value=1.0, max_value=2.5),
+)
+def test_closed_form_equals_the_qp(
+    mass: float,
+    mu: float,
+    crush: float,
+    hand: float,
+    accel: list[float],
+    axis: list[float],
+    along: float,
+    width: float,
+    k: int,
+    patch: float,
+    margin: float,
+) -> None:
+    """On-axis pinches: the closed form gives the QP's forces, or the same infeasibility report.
+
+    Random loads, frictions, limits, grasp-axis orientations, centre-of-mass positions along the
+    axis, pyramids and contact models. Forces agree to 1e-5 N (the QP's own accuracy; the worst
+    seen is 2e-6 N, the QP sitting slightly off the exact optimum), the normal forces and the
+    squeeze to 1e-6 relative or 1e-5 N, and the closed form's cost is never above the QP's
+    (beyond the 1e-9 by which the QP may overstep a facet). Where the object cannot be
+    held both raise GripInfeasible with the same code, limit, required force and message,
+    except at a tie (the exact squeeze equals the limit, the QP's lands 1e-8 N either side) and
+    where proxsuite stalls at the pyramid's apex (then the closed form is checked on its own).
+    """
+    unit = np.asarray(axis) / np.linalg.norm(axis)
+    task = GripTask(
+        mass=mass,
+        friction=mu,
+        crush_force=crush,
+        width=width,
+        acceleration=accel,
+        grasp_axis=unit,
+        com_offset=along * width * unit,  # on the axis, between the contacts
+    )
+    config = GripConfig(
+        cone_facets=k, patch_radius=patch, gripper_force_max=hand, safety_margin=margin
+    )
+    problem = build_grip_allocation(task, config)
+    fast, reference = _outcome(problem, True), _outcome(problem, False)
+    expected = required_squeeze_force(task, config)
+    assert expected is not None
+    if isinstance(reference, NoSolutionFound):
+        # proxsuite (infeasibility detection off) can stall at the pyramid's apex, a purely
+        # axial load with no friction force; the closed form is then checked on its own.
+        assert not isinstance(fast, NoSolutionFound)
+        if isinstance(fast, GripSolution):
+            x = _x(problem, fast)
+            np.testing.assert_allclose(problem.A @ x, problem.b, atol=1e-9)
+            assert np.all(problem.G @ x <= problem.h + 1e-9)
+            assert fast.squeeze_force == pytest.approx(expected, rel=1e-12)
+        return
+    if isinstance(reference, GripInfeasible) != isinstance(fast, GripInfeasible):
+        # A tie at the limit: the exact squeeze equals it, the QP's lands 1e-8 N either side.
+        assert expected == pytest.approx(problem.force_limit, rel=1e-6)
+        return
+    if isinstance(reference, GripInfeasible) or isinstance(fast, GripInfeasible):
+        assert isinstance(fast, GripInfeasible) and isinstance(reference, GripInfeasible)
+        assert fast.code == reference.code
+        assert fast.limit == reference.limit
+        assert fast.required == pytest.approx(reference.required, rel=1e-6, abs=1e-6)
+        if f"{fast.required:.1f}" == f"{reference.required:.1f}":  # same rounding
+            assert str(fast) == str(reference)
+        return
+    assert fast.status == "CLOSED_FORM" and reference.status == "PROXQP_SOLVED"
+    np.testing.assert_allclose(fast.forces, reference.forces, rtol=0, atol=1e-5)
+    np.testing.assert_allclose(fast.normal_forces, reference.normal_forces, rtol=1e-6, atol=1e-5)
+    assert fast.squeeze_force == pytest.approx(reference.squeeze_force, rel=1e-6, abs=1e-5)
+    np.testing.assert_allclose(fast.torsion, 0.0, atol=1e-9)
+    np.testing.assert_allclose(reference.torsion, 0.0, atol=1e-6)
+    assert fast.wrench_residual <= 1e-9
+    x_fast, x_ref = _x(problem, fast), _x(problem, reference)
+    assert np.all(problem.G @ x_fast <= problem.h + 1e-9)
+    cost = [0.5 * x @ problem.H @ x for x in (x_fast, x_ref)]
+    assert cost[0] <= cost[1] * (1 + 1e-7) + 1e-12  # the QP may overstep a facet by 1e-9
+    assert fast.squeeze_force == pytest.approx(expected, rel=1e-12)
+
+
+def test_off_axis_geometry_is_solved_by_the_qp() -> None:
+    """Contacts off the axis through the centre of mass have no closed form: proxsuite solves."""
+    task = GripTask(mass=0.4, friction=0.5, crush_force=200.0, com_offset=[0.01, 0.0, 0.0])
+    solution = solve_grip(build_grip_allocation(task, GripConfig(patch_radius=0.01)))
+    assert solution.status == "PROXQP_SOLVED"
+    pinch = solve_grip(build_grip_allocation(GripTask(mass=0.4, friction=0.5, crush_force=200.0)))
+    assert pinch.status == "CLOSED_FORM"

@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import gc
+
 import casadi as ca
 import numpy as np
 import pinocchio as pin
@@ -90,27 +92,115 @@ def test_linearisation_matches_finite_differences(mpc):
         np.testing.assert_allclose(tau[k], mpc.torque(x[k, :NQ], x[k, NQ:], u[k]), atol=1e-12)
 
 
-def test_plan_is_dynamically_exact_and_within_limits(mpc):
-    """A solved plan has zero dynamics defects, keeps every bound, and its RNEA torques too."""
+@pytest.mark.parametrize(
+    ("max_iter", "expected"), [(50, MpcStatus.OK), (3, MpcStatus.INEXACT)], ids=["solved", "capped"]
+)
+def test_plan_is_dynamically_exact_and_within_limits(max_iter, expected):
+    """A plan has zero dynamics defects, keeps every bound, and its RNEA torques too.
+
+    Both for a converged QP and for one stopped at the iteration cap, whose last iterate is
+    rolled out through the exact dynamics and used (status INEXACT).
+    """
+    mpc = TcpMpc(MpcConfig(max_iter=max_iter))
     rng = np.random.default_rng(2)
     target, _ = _target_near(mpc, rng)
     mpc.reset(Q_READY)
     result = mpc.solve(0.0, Q_READY, np.zeros(NQ), target)
-    assert result.status is MpcStatus.OK, result.solver_status
+    assert result.status is expected, result.solver_status
+    assert result.iterations <= max_iter
+    assert mpc.counters.inexact == (expected is MpcStatus.INEXACT)
     plan = result.plan
     A, B = double_integrator(plan.dt)
     defect = plan.x[1:] - plan.x[:-1] @ A.T - plan.u @ B.T
     assert np.abs(defect).max() < 1e-9
+    np.testing.assert_allclose(plan.x[0], np.r_[Q_READY, np.zeros(NQ)], atol=1e-8)
     assert np.all(plan.x[:, :NQ] <= mpc.x_ub[:NQ] + 1e-6)
     assert np.all(plan.x[:, :NQ] >= mpc.x_lb[:NQ] - 1e-6)
     assert np.all(np.abs(plan.x[:, NQ:]) <= mpc.x_ub[NQ:] + 1e-6)
     assert np.all(np.abs(plan.u) <= mpc.a_bound + 1e-6)
+    assert np.all(np.abs(plan.u[0]) <= mpc.jerk_step + 1e-6)  # from rest: the jerk step
     taus = np.array([mpc.torque(plan.x[k, :NQ], plan.x[k, NQ:], plan.u[k]) for k in range(mpc.N)])
     # linearised constraint at the guess; the true torques stay within the hard limit
     assert np.all(np.abs(taus) <= PANDA_LIMITS.tau_max)
     # sampling integrates the double integrator exactly
     q_end, v_end, _ = plan.sample(plan.t0 + plan.dt)
     np.testing.assert_allclose(np.r_[q_end, v_end], plan.x[1], atol=1e-12)
+
+
+def test_iteration_cap_keeps_the_reach_going():
+    """With a cap far below what a reach needs, every tick is OK or INEXACT and the TCP converges.
+
+    Ticks stopped at the cap use their feasible iterate, so the arm never falls back to the old
+    plan or to holding, and the plan in force moves towards the target as a converged one does.
+    """
+    mpc = TcpMpc(MpcConfig(max_iter=3))
+    reference = TcpMpc(MpcConfig(max_iter=50))
+    target, _ = _target_near(mpc, np.random.default_rng(6))
+    errors = {}
+    for solver in (mpc, reference):
+        solver.reset(Q_READY)
+        q, v = Q_READY.copy(), np.zeros(NQ)
+        statuses = set()
+        for k in range(80):
+            result = solver.solve(0.01 * k, q, v, target)
+            statuses.add(result.status)
+            assert result.iterations <= solver.config.max_iter
+            q, v, _ = result.plan.sample(0.01 * (k + 1))
+        assert statuses <= {MpcStatus.OK, MpcStatus.INEXACT}
+        errors[solver.config.max_iter] = result.position_error
+    assert mpc.counters.inexact > 0 and mpc.counters.failures == 0
+    assert errors[3] <= 0.01 and errors[3] <= 2.0 * errors[50] + 1e-3
+
+
+def test_infeasible_capped_iterate_keeps_the_old_plan(mpc):
+    """An iterate stopped at the cap that breaks a bound is rejected: SHIFTED, the old plan kept."""
+    rng = np.random.default_rng(7)
+    target, _ = _target_near(mpc, rng)
+    mpc.reset(Q_READY)
+    good = mpc.solve(0.0, Q_READY, np.zeros(NQ), target)
+    assert good.status in (MpcStatus.OK, MpcStatus.INEXACT)
+    real_solve = mpc._solve_qp
+
+    def capped_and_wild():
+        w, stats = real_solve()
+        w[mpc._u_idx] = 10.0 * mpc.a_bound.max()  # beyond every acceleration bound
+        return w, {**stats, "success": False, "return_status": 1}  # HPIPM: max. iterations
+
+    mpc._solve_qp = capped_and_wild  # type: ignore[method-assign]
+    try:
+        result = mpc.solve(0.01, *good.plan.sample(0.01)[:2], target)
+    finally:
+        del mpc._solve_qp
+    assert result.status is MpcStatus.SHIFTED
+    assert result.solver_status.startswith("iteration limit: iterate violates a constraint")
+    assert result.plan is good.plan
+
+
+def test_tick_runs_without_the_garbage_collector(mpc):
+    """The cyclic GC is off during a tick and back in its previous state afterwards."""
+    target, _ = _target_near(mpc, np.random.default_rng(8))
+    mpc.reset(Q_READY)
+    seen = []
+    real_solve = mpc._solve_qp
+
+    def spy():
+        seen.append(gc.isenabled())
+        return real_solve()
+
+    mpc._solve_qp = spy  # type: ignore[method-assign]
+    was = gc.isenabled()
+    try:
+        gc.enable()
+        mpc.solve(0.0, Q_READY, np.zeros(NQ), target)
+        assert gc.isenabled()
+        gc.disable()
+        mpc.solve(0.01, Q_READY, np.zeros(NQ), target)
+        assert not gc.isenabled()
+    finally:
+        del mpc._solve_qp
+        if was:
+            gc.enable()
+    assert seen == [False, False]
 
 
 def test_pinocchio_forward_dynamics_follow_the_plan(mpc):
@@ -266,7 +356,7 @@ def test_buffered_qp_equals_a_plain_casadi_call(mpc):
     }
     for k in range(5):
         result = mpc.solve(0.01 * k, q, v, target)
-        assert result.status is MpcStatus.OK, result.solver_status
+        assert result.status in (MpcStatus.OK, MpcStatus.INEXACT), result.solver_status
         args = {name: ca.DM(mpc._qp.sparsity_in(name), arr.tolist()) for name, arr in data.items()}
         plain = np.asarray(mpc._qp(**args)["x"]).ravel()
         np.testing.assert_allclose(mpc._sol_x, plain, rtol=0, atol=1e-12)
