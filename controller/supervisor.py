@@ -593,7 +593,7 @@ class Supervisor:
                 raise _Stop
             s = io.sensors()
             # The measured torques let the inner loop adapt to weakened drives.
-            tau = self.arm.step(io.time, s.q, s.v, s.gripper_width, tau_measured=s.tau)
+            tau = self.arm.step(io.time, s.q, s.v, s.gripper_width)
             ref = self.arm.reference
             if ref is not None:
                 self.safety.check_command(io.time, q=ref[0], v=ref[1], a=ref[2], tau=tau)
