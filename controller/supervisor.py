@@ -524,6 +524,7 @@ class Supervisor:
         #: Footprints of the objects the last overhead frame saw in each bin.
         self._bin_seen: dict[str, list[Neighbour]] = {}
         self._last_place = np.eye(4)
+        self._held_width = 0.0  # gripper width when the held object was grasped [m]
         self._abandon = False
         self._put_back: Grasp | None = None
         self._neighbours: list[Neighbour] = []
@@ -1163,6 +1164,7 @@ class Supervisor:
                 yield from self._retreat_open()
                 self._abandon = True  # reported: no retry
                 return None
+        self._held_width = float(s.gripper_width)
         self._event("grasped", force=force, width=s.gripper_width)
         return grasp
 
@@ -1235,7 +1237,9 @@ class Supervisor:
             return False  # closed on nothing: "closed but the object stayed"
         if not s.fingers_valid:
             return True  # the width alone says something is between the fingers
-        return bool(float(np.min(s.finger_forces)) > self.config.slip_ratio * force)
+        # The mean of the two fingers: an object pressed against one finger (by its inertia, or
+        # turning in the pads) unloads the other, but the hand still holds it.
+        return bool(float(np.mean(s.finger_forces)) > self.config.slip_ratio * force)
 
     def _nearest(self, scene: Any, est: Any, radius: float) -> Any:
         """The perceived object most likely to be ``est`` again: same class, within ``radius``.
@@ -1492,8 +1496,13 @@ class Supervisor:
         return self._holding(s, self._grip.force)
 
     def _slipping(self, s: SensorReadings) -> bool:
-        """Finger forces well below the squeeze command: the object is sliding in the pads."""
-        return bool(float(np.min(s.finger_forces)) < self.config.slip_ratio * self._grip.force)
+        """Whether the held object is sliding.
+
+        Sliding: the fingers' mean force well below the command, or the fingers closing more
+        than 4 mm past the width they held it at.
+        """
+        weak = float(np.mean(s.finger_forces)) < self.config.slip_ratio * self._grip.force
+        return bool(weak or s.gripper_width < self._held_width - 0.004)
 
     def _put_back_down(self) -> Step[None]:
         """Set a held object down where it was grasped, open and retreat."""
