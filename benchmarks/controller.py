@@ -1,7 +1,7 @@
 """Controller speed and closed-loop tracking: MPC, IK, grip QP, Ruckig, planner; pink as a peer.
 
-Run: ``.venv/bin/python benchmarks/controller.py [--quick] [--repeats 3000]`` (from ``/tmp``, so
-that the working tree does not shadow the installed package). One core, after warm-up. Prints
+Run: ``.venv/bin/python benchmarks/controller.py [--quick] [--repeats 3000]`` from the
+repository root (about 15 s; ``--quick`` about 7 s). One core, after warm-up. Prints
 JSON, then a table with each target (issue 3) and whether it was met:
 
 * one MPC solve (N = 20 intervals, 21 nodes, dt = 25 ms, HPIPM through ``casadi.conic``, one QP
@@ -13,7 +13,7 @@ JSON, then a table with each target (issue 3) and whether it was met:
   QP path is timed too, as reference); one planner query in the ``cluttered``
   scenario p50 ≤ 200 ms; one Ruckig update (no target; reported).
 
-``--quick`` runs fewer repeats, targets and queries (about a minute); the figures are noisier.
+``--quick`` runs fewer repeats, targets and queries; the figures are noisier.
 Each measured item is one ``bench_*`` function returning a result dict; :func:`main` collects them.
 """
 

@@ -1346,6 +1346,9 @@ class Supervisor:
         does, the object is set on top of a flat-topped object in the way instead (stacked).
         The object's bottom is ``place_clearance`` above the bin floor (or above the top it
         stacks on).
+
+        Raises:
+            InfeasibleTask: ``placement_blocked`` when the bin has no such place (it is full).
         """
         io = self._io
         assert io is not None
@@ -1411,12 +1414,14 @@ class Supervisor:
                     key = (float(clear < 0.0), blocked, stacked, -math.hypot(dx, dy))
                     if best is None or key < best[0]:
                         best = (key, T)
-        if best is None:  # the object does not fit in the bin at all: set it on the centre
-            T = np.eye(4)
-            T[:3, :3] = top_grasp_rotation(yaw_now)
-            T[:2, 3] = bin_spec.position
-            T[2, 3] = floor + tcp_above_bottom
-            return T
+        if best is None:
+            raise InfeasibleTask(
+                "placement_blocked",
+                f"{_label(est)}: no free place in {bin_spec.name} (it holds "
+                f"{len(self._placed[bin_spec.name])} object(s) placed this episode and "
+                f"{len(self._bin_seen.get(bin_spec.name, []))} seen there, and nothing "
+                "flat-topped to set it on)",
+            )
         return best[1]
 
     def _released_footprint(self, est: Any, grasp: Grasp) -> Neighbour:
@@ -1438,7 +1443,12 @@ class Supervisor:
         io = self._io
         assert io is not None
         s = io.sensors()
-        T_place = self._place_pose(est, bin_spec, grasp)
+        self._put_back = grasp  # until a path exists, a failure sets the object down again
+        try:
+            T_place = self._place_pose(est, bin_spec, grasp)
+        except InfeasibleTask as err:
+            self._report(est, err.code, str(err))
+            return False
         self._event(
             "place_planned",
             bin=bin_spec.name,
@@ -1449,7 +1459,6 @@ class Supervisor:
         T_above = T_place.copy()
         T_above[2, 3] = T_place[2, 3] + bin_spec.size[2] + self.config.above_bin
         self._last_place = T_place
-        self._put_back = grasp  # until a path exists, a failure sets the object down again
         try:
             q_above = self._ik(T_above, s.q)
         except NoSolutionFound as err:

@@ -8,10 +8,14 @@ from __future__ import annotations
 
 import importlib.metadata
 import logging
+import os
 import sys
 from pathlib import Path
 
 from sphinx.util.inspect import TypeAliasForwardRef
+
+# The examples render headless; an example may import mujoco before adaptarm (which sets this).
+os.environ.setdefault("MUJOCO_GL", "egl")
 
 # Local extensions (docs/_ext): tables generated from the code at build time.
 sys.path.insert(0, str(Path(__file__).parent / "_ext"))
