@@ -521,6 +521,24 @@ def open_viewer(world: Any) -> Any:
             file=sys.stderr,
         )
         return None
+    # MuJoCo's viewer takes the whole process down when GLFW cannot open the display (its
+    # error surfaces in the viewer's thread), so a throw-away process tries GLFW first.
+    import subprocess
+
+    probe = "import glfw, sys; sys.exit(0 if glfw.init() else 3)"
+    try:
+        ok = subprocess.run([sys.executable, "-c", probe], capture_output=True, timeout=20)
+    except (OSError, subprocess.TimeoutExpired) as err:
+        print(f"adaptarm: the viewer could not open ({err}); running headless", file=sys.stderr)
+        return None
+    if ok.returncode != 0:
+        display = os.environ.get("DISPLAY") or os.environ.get("WAYLAND_DISPLAY")
+        print(
+            f"adaptarm: the viewer could not open (GLFW cannot use display {display!r}); "
+            "running headless",
+            file=sys.stderr,
+        )
+        return None
     try:
         import mujoco.viewer
 
