@@ -30,3 +30,29 @@ def test_an_unusable_display_says_so_and_runs_headless(world, monkeypatch, capsy
     assert open_viewer(world) is None
     err = capsys.readouterr().err
     assert "could not open" in err and err.count("\n") == 1
+
+
+def test_video_has_a_frame_every_tenth_of_a_second(tmp_path):
+    """``video=`` writes an mp4 of the overhead camera: 10 frames per simulated second."""
+    import cv2
+    from oracle import OraclePerception
+
+    from adaptarm.api import Session
+    from adaptarm.controller.supervisor import SupervisorConfig
+
+    path = tmp_path / "run.mp4"
+    session = Session(
+        "default",
+        out=tmp_path / "out",
+        video=path,
+        perception_factory=OraclePerception,
+        supervisor_config=SupervisorConfig(episode_time=2.0),
+    )
+    session.run_episode(0)
+    capture = cv2.VideoCapture(str(path))
+    frames = int(capture.get(cv2.CAP_PROP_FRAME_COUNT))
+    ok, image = capture.read()
+    capture.release()
+    assert ok and image.shape == (480, 640, 3)
+    assert 19 <= frames <= 22  # 2 s at 10 frames/s (and the first one)
+    assert image.std() > 5  # a picture, not a blank frame
