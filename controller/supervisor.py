@@ -527,6 +527,8 @@ class Supervisor:
         self._held_width = 0.0  # gripper width when the held object was grasped [m]
         self._abandon = False
         self._put_back: Grasp | None = None
+        #: Lifts of the object in hand that it slipped out of (each doubles the next squeeze).
+        self._lift_slips = 0
         self._neighbours: list[Neighbour] = []
         self._q_lo = np.asarray(self.limits.q_min)
         self._q_hi = np.asarray(self.limits.q_max)
@@ -1037,6 +1039,7 @@ class Supervisor:
         label = _label(est)
         bin_spec = self._bin_for(est.material)
         assert bin_spec is not None  # checked by _feasibility
+        self._lift_slips = 0
         for attempt in range(self.config.max_attempts):
             self._enter(Phase.GRASP, object=label, attempt=attempt)
             alternative = attempt > 0 or self.reanalysing(Phase.GRASP)
@@ -1127,11 +1130,15 @@ class Supervisor:
             self._event("grasp_failed", stage="descent", reason="the object kept moving")
             return None
         force = self._grip_force(est, grasp)
+        # An object that slipped out on a lift has less friction than the catalog says: each
+        # such slip doubles the squeeze, kept within 80 % of the crush limit.
+        boost = 2.0**self._lift_slips
+        cap = 0.8 * self._held_crush if self._lift_slips else self._held_crush
         force = float(
             np.clip(
-                force + self._residual.grip_force,
+                boost * force + self._residual.grip_force,
                 self.config.grasp_force_floor,
-                min(self._held_crush, self.limits.gripper_force_max),
+                min(cap, self.limits.gripper_force_max),
             )
         )
         self._outcome.grip_forces.append((force, self._held_crush))
@@ -1149,6 +1156,7 @@ class Supervisor:
         s = io.sensors()
         if not self._holding(s, force):
             self._event("grasp_failed", stage="lift", width=s.gripper_width)
+            self._lift_slips += int(s.gripper_width < 0.003)  # it slid out of the closed hand
             return None
         if s.ft_valid and math.isfinite(f_before):
             payload = (float(np.linalg.norm(s.wrist_force)) - f_before) / 9.81
@@ -1171,7 +1179,7 @@ class Supervisor:
     def _descend(self, est: Any, grasp: Grasp, alternative: bool) -> Step[tuple[Any, Any]]:
         """The straight descent to the grasp, watched by the wrist camera.
 
-        Returns ``(estimate, None)`` on arrival. When the object moves by more than
+        Returns ``(estimate, None)`` on arrival. When the object moves by more than twice
         ``moved_threshold`` while the fingertips are still above its top, the descent stops at
         once: the first corrected command sends the hand to the new pre-grasp, and the result
         is ``(new estimate, new grasp)``. Below that the fingers hide the object from the
@@ -1210,7 +1218,9 @@ class Supervisor:
                 moved = float(
                     np.linalg.norm(np.asarray(seen.position)[:2] - np.asarray(est.position)[:2])
                 )
-                if moved > self.config.moved_threshold:
+                # Twice the threshold: closing in, the wrist camera sees more of a tall
+                # object's sides, and its estimate drifts by up to ~1.1 cm with no motion.
+                if moved > 2.0 * self.config.moved_threshold:
                     try:
                         regrasp = self._plan_grasp(seen, io.sensors().q, alternative)
                     except InfeasibleTask:
@@ -1249,6 +1259,8 @@ class Supervisor:
         another object, not a misclassification). Either way the new estimate must have the
         same form (lying or not) and dimensions within 30 % or 1 cm: in clutter two touching
         objects are sometimes seen as one, and acting on that would aim the hand between them.
+        When no confident object matches, an uncertain one of the same form gives the target's
+        new position and yaw (its class is kept).
         """
         if getattr(est, "track_id", -1) >= 0:
             same = [o for o in scene.objects if getattr(o, "track_id", -1) == est.track_id]
@@ -1261,7 +1273,21 @@ class Supervisor:
             d = float(np.linalg.norm(np.asarray(other.position)[:2] - np.asarray(est.position)[:2]))
             if d < dist:
                 best, dist = other, d
-        return best
+        replaceable = dataclasses.is_dataclass(est)  # (a plain bool: no type narrowing of est)
+        if best is not None or not replaceable:
+            return best
+        # Not confidently seen (at the edge of a moving camera's view the material often is
+        # uncertain): an uncertain object of the same form where the target was still tells
+        # where it is. Its position and yaw are taken; the class stays the one decided on.
+        for other in getattr(scene, "uncertain", []):
+            if not _same_form(est, other):
+                continue
+            d = float(np.linalg.norm(np.asarray(other.position)[:2] - np.asarray(est.position)[:2]))
+            if d < dist:
+                best, dist = other, d
+        if best is None:
+            return None
+        return dataclasses.replace(est, position=np.asarray(best.position), yaw=float(best.yaw))
 
     def _approach(self, est: Any, q_pre: FloatArray, alternative: bool) -> Step[Any]:
         """Follow the path to the pre-grasp while the overhead camera watches the object.
