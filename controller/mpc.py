@@ -75,6 +75,8 @@ NX = 2 * NQ  # state (q, v)
 NU = NQ  # input: joint acceleration
 FEASIBILITY_TOL = 1e-5  # largest accepted constraint violation of a QP solution
 _HPIPM_MAX_ITER = 1  # HPIPM's return status "maximum number of iterations reached"
+_BAND_SLACK = 0.002  # [rad] past the braking distance, how far a bound inside the band may lie
+_LIMIT_INSET = 0.005  # [rad] the closest a planned node may come to a joint position limit
 
 
 class MpcStatus(enum.Enum):
@@ -104,7 +106,9 @@ class MpcConfig:
         w_acceleration: Weight of joint acceleration (effort).
         w_smooth: Weight of the change of acceleration from the last tick (smoothness).
         w_posture: Weight pulling toward the posture (redundancy resolution).
-        q_margin: Margin kept from the joint position limits [rad].
+        q_margin: Margin kept from the joint position limits [rad]; where the arm already is
+            inside it, the bound is widened to its braking distance (+ 2 mrad) past it, never
+            within 5 mrad of a limit.
         limit_fraction: Fraction of libfranka's velocity, acceleration, jerk and torque limits
             used as hard bounds (tracking between ticks needs the rest).
         max_failures: Failed solves in a row before the controller holds position.
@@ -348,6 +352,10 @@ class TcpMpc:
         self.N = cfg.horizon
         self.A, self.B = double_integrator(cfg.dt)
         frac = cfg.limit_fraction
+        self._q_hard = (
+            np.asarray(limits.q_min) + _LIMIT_INSET,
+            np.asarray(limits.q_max) - _LIMIT_INSET,
+        )
         self.x_lb = np.concatenate([limits.q_min + cfg.q_margin, -frac * limits.v_max])
         self.x_ub = np.concatenate([limits.q_max - cfg.q_margin, frac * limits.v_max])
         self.a_bound = frac * limits.a_max
@@ -682,8 +690,9 @@ class TcpMpc:
         worst = max(
             float(np.abs(defect).max()),
             float(np.abs(x[0] - x0).max()),
-            float((x[1:] - self.x_ub).max()),
-            float((self.x_lb - x[1:]).max()),
+            # against this tick's bounds (the position band may be widened, see solve)
+            float((x[1:] - self._ubx[self._x_idx].reshape(-1, NX)[1:]).max()),
+            float((self._lbx[self._x_idx].reshape(-1, NX)[1:] - x[1:]).max()),
             float((np.abs(u) - self.a_bound).max()),
             float((u[0] - ub0).max()),
             float((lb0 - u[0]).max()),
@@ -823,6 +832,17 @@ class TcpMpc:
         ubx[NX : NX + NU] = u0_ub
         lbx[self._v_idx] = v_scale * self._v_lb
         ubx[self._v_idx] = v_scale * self._v_ub
+        # Position bounds: the band ``q_margin`` inside the limits, widened to where the arm is
+        # when a planned path (the planner and IK keep only 0.01 rad) or a push has brought it
+        # into the band: to the braking distance past it (+ _BAND_SLACK), never closer than
+        # _LIMIT_INSET to the limits. With the band fixed, node 1 is then infeasible and every
+        # tick fails until the arm is held.
+        q0, v0 = x0[:NQ], x0[NQ:]
+        stop = v0 * v0 / (2.0 * self.a_bound) + _BAND_SLACK  # room to brake, and a little more
+        q_lo = np.maximum(self._q_hard[0], np.minimum(self.x_lb[:NQ], q0 - stop))
+        q_hi = np.minimum(self._q_hard[1], np.maximum(self.x_ub[:NQ], q0 + stop))
+        lbx[self._gq_idx] = np.tile(q_lo, N)
+        ubx[self._gq_idx] = np.tile(q_hi, N)
         w0 = self._w0
         w0[self._x_idx] = x_bar.ravel()
         w0[self._u_idx] = u_bar.ravel()

@@ -127,6 +127,28 @@ def test_plan_is_dynamically_exact_and_within_limits(max_iter, expected):
     np.testing.assert_allclose(np.r_[q_end, v_end], plan.x[1], atol=1e-12)
 
 
+def test_a_start_inside_the_limit_margin_is_planned_not_held():
+    """Joint 2 starts 23 mrad from its limit (inside the 50 mrad band; planned paths may go there).
+
+    The tick still finds a plan (not SHIFTED or HOLD) that brakes and never comes closer than
+    5 mrad to the limit, and a start outside the band keeps the band.
+    """
+    mpc = TcpMpc()
+    rng = np.random.default_rng(5)
+    q0 = Q_READY.copy()
+    q0[1] = PANDA_LIMITS.q_min[1] + 0.023
+    v0 = np.zeros(NQ)
+    v0[1] = -0.1  # still moving toward the limit
+    target, _ = _target_near(mpc, rng, q0=q0)
+    mpc.reset(q0)
+    result = mpc.solve(0.0, q0, v0, target)
+    assert result.status in (MpcStatus.OK, MpcStatus.INEXACT), result.solver_status
+    assert np.all(result.plan.x[1:, 1] >= PANDA_LIMITS.q_min[1] + 0.005 - 1e-6)
+    mpc.reset(Q_READY)
+    plan = mpc.solve(0.0, Q_READY, np.zeros(NQ), target).plan
+    assert np.all(plan.x[:, :NQ] >= mpc.x_lb[:NQ] - 1e-6)
+
+
 def test_iteration_cap_keeps_the_reach_going():
     """With a cap far below what a reach needs, every tick is OK or INEXACT and the TCP converges.
 
