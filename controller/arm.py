@@ -5,13 +5,19 @@ One :meth:`ArmController.step` per physics step, in one of two modes:
 * **TCP mode** (:meth:`ArmController.set_target`): every ``tick`` seconds the MPC replans from
   the measured state toward a fixed or moving TCP reference; in between, the joint impedance
   tracks the plan (exact double-integrator samples) with Pinocchio's inverse dynamics as
-  feed-forward.
+  feed-forward. While the MPC holds after solver failures, a moving reference is paused (its
+  ``t0`` shifted by each tick held), so the move resumes where it stopped.
 * **Joint-path mode** (:meth:`ArmController.follow`): the impedance tracks a Ruckig-timed,
   collision-checked joint path (the planner's transport paths), also with RNEA feed-forward.
 
 The reference acceleration is jerk-limited step to step, and the command then passes a torque
 rate limiter — libfranka's ``limitRate`` does the same on the real robot — so that the commanded
 torque never changes faster than τ̇max, and a final clip to τmax.
+
+Given the measured joint torques (``tau_measured``), the loop also adapts to actuators that have
+lost (or gained) strength: :class:`~adaptarm.controller.adaptation.ActuatorGainEstimator` fits
+each joint's gain from command and measurement, and the command is divided by it *before* the
+rate limiter and the clip, so the adaptation never exceeds a limit.
 """
 
 from __future__ import annotations
@@ -22,6 +28,7 @@ from dataclasses import dataclass, field
 import numpy as np
 import numpy.typing as npt
 
+from adaptarm.controller.adaptation import ActuatorGainEstimator, GainAdaptationConfig
 from adaptarm.controller.impedance import ImpedanceConfig, JointImpedance
 from adaptarm.controller.mpc import MpcConfig, MpcResult, MpcStatus, PoseReference, TcpMpc
 from adaptarm.controller.trajectory import JointPath
@@ -39,12 +46,14 @@ class ArmCounters:
         ticks: MPC ticks run.
         statuses: Ticks per :class:`MpcStatus` value.
         rate_limited: Physics steps on which the torque rate limiter changed the command.
+        saturated: Physics steps on which the final clip to τmax changed the command.
         solve_times: Wall time of each MPC tick [s].
     """
 
     ticks: int = 0
     statuses: dict[str, int] = field(default_factory=lambda: {s.value: 0 for s in MpcStatus})
     rate_limited: int = 0
+    saturated: int = 0
     solve_times: list[float] = field(default_factory=list)
 
 
@@ -56,6 +65,7 @@ class ArmController:
         mpc: MPC configuration.
         impedance: Inner-loop gains.
         robot: The controller's nominal model of the arm.
+        adaptation: Settings of the actuator-gain adaptation.
 
     Raises:
         ConfigError: If the MPC tick is not a whole multiple of ``physics_dt``.
@@ -67,6 +77,7 @@ class ArmController:
         mpc: MpcConfig | None = None,
         impedance: ImpedanceConfig | None = None,
         robot: RobotConfig | None = None,
+        adaptation: GainAdaptationConfig | None = None,
     ) -> None:
         self.robot = robot or RobotConfig()
         self.mpc = TcpMpc(mpc, self.robot)
@@ -95,10 +106,43 @@ class ArmController:
         self.reference: tuple[FloatArray, FloatArray, FloatArray] | None = None
         self._a_prev: FloatArray | None = None
         self._jerk_step = 0.9 * self.limits.j_max * physics_dt
+        #: The actuator-gain fit (fed by ``tau_measured``; :attr:`gains` reads it).
+        self.adaptation = ActuatorGainEstimator(physics_dt, adaptation)
+        #: Whether the last command was clipped to τmax on some joint.
+        self.saturated = False
 
-    def reset(self, t: float, q: npt.ArrayLike, v: npt.ArrayLike | None = None) -> None:
-        """Start at time ``t`` [s] from the measured state; no target: hold ``q``."""
+    @property
+    def gains(self) -> FloatArray:
+        """The estimated actuator gain of each joint [-] (1: nominal)."""
+        return self.adaptation.gain
+
+    @property
+    def holding(self) -> bool:
+        """Whether the MPC holds the arm in TCP mode after repeated solver failures."""
+        result = self.last_result
+        return self.target is not None and result is not None and result.status is MpcStatus.HOLD
+
+    def reset(
+        self,
+        t: float,
+        q: npt.ArrayLike,
+        v: npt.ArrayLike | None = None,
+        *,
+        keep_adaptation: bool = False,
+    ) -> None:
+        """Start at time ``t`` [s] from the measured state; no target: hold ``q``.
+
+        Args:
+            t: Time [s].
+            q: Measured joint positions (7) [rad].
+            v: Measured joint velocities (7) [rad/s], or None (at rest).
+            keep_adaptation: Keep the actuator-gain estimate (a safe stop within an episode);
+                otherwise every gain starts nominal again.
+        """
         self.mpc.reset(q, v, t)
+        if not keep_adaptation:
+            self.adaptation.reset()
+        self.saturated = False
         self.target = None
         self.last_result = None
         self.counters = ArmCounters()
@@ -142,8 +186,23 @@ class ArmController:
             return "path"
         return "tcp" if self.target is not None else "hold"
 
-    def step(self, t: float, q: FloatArray, v: FloatArray, width: float = 0.08) -> FloatArray:
+    def step(
+        self,
+        t: float,
+        q: FloatArray,
+        v: FloatArray,
+        width: float = 0.08,
+        tau_measured: FloatArray | None = None,
+    ) -> FloatArray:
         """Joint torques (7) [N m] for this physics step.
+
+        Args:
+            t: Time [s].
+            q: Measured joint positions (7) [rad].
+            v: Measured joint velocities (7) [rad/s].
+            width: Measured finger opening [m].
+            tau_measured: The joint torques measured after the previous command (7) [N m], or
+                None (no adaptation this step).
 
         Raises:
             SimulationError: If the measured state is not finite (no command is computed).
@@ -152,7 +211,14 @@ class ArmController:
             raise SimulationError(
                 "measured joint state is not finite", time=t, reason="nonfinite_state"
             )
+        if tau_measured is not None and self._tau_prev is not None:
+            self.adaptation.update(self._tau_prev, tau_measured)
         if self._step % self.steps_per_tick == 0 and self.target is not None:
+            if self.holding and isinstance(getattr(self.target, "t0", None), float):
+                # Re-plan after a hold: a moving target (a straight line in time) is paused
+                # while the MPC holds, so that once the solver recovers the move goes on from
+                # where it stopped instead of chasing a reference that ran on meanwhile.
+                self.target.t0 += self.mpc.config.tick  # type: ignore[attr-defined]
             result = self.mpc.solve(t, q, v, self.target, width, speed=self.speed)
             self.last_result = result
             self.counters.ticks += 1
@@ -179,13 +245,16 @@ class ArmController:
             a_ref = np.clip(a_ref, self._a_prev - step, self._a_prev + step)
         self._a_prev = a_ref
         self.reference = (q_ref, v_ref, a_ref)
-        tau = self.inner.torque(q, v, q_ref, v_ref, a_ref, width)
+        tau = self.adaptation.compensate(self.inner.torque(q, v, q_ref, v_ref, a_ref, width))
         if self._tau_prev is not None:
             step = self.limits.dtau_max * self.physics_dt
             limited = np.clip(tau, self._tau_prev - step, self._tau_prev + step)
             if np.any(limited != tau):
                 self.counters.rate_limited += 1
             tau = limited
-        tau = np.clip(tau, -self.limits.tau_max, self.limits.tau_max)
+        clipped = np.clip(tau, -self.limits.tau_max, self.limits.tau_max)
+        self.saturated = bool(np.any(clipped != tau))
+        self.counters.saturated += self.saturated
+        tau = clipped
         self._tau_prev = tau
         return tau

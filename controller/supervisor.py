@@ -596,7 +596,7 @@ class Supervisor:
                 raise _Stop
             s = io.sensors()
             # The measured torques let the inner loop adapt to weakened drives.
-            tau = self.arm.step(io.time, s.q, s.v, s.gripper_width)
+            tau = self.arm.step(io.time, s.q, s.v, s.gripper_width, tau_measured=s.tau)
             ref = self.arm.reference
             if ref is not None:
                 self.safety.check_command(io.time, q=ref[0], v=ref[1], a=ref[2], tau=tau)
@@ -605,6 +605,8 @@ class Supervisor:
                 self.min_margin, np.minimum(s.q - self._q_lo, self._q_hi - s.q), out=self.min_margin
             )
             io.step(tau, self._grip)
+            if self.arm.holding:
+                end += dt  # the MPC holds after solver failures: the move's time is paused
             if io.time >= self._next_decision:
                 self._next_decision = io.time + self.config.decision_period
                 residual = yield DecisionPoint(io.time, self._phase, s, self._target)

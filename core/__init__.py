@@ -21,6 +21,7 @@ from adaptarm.errors import (
     NoSolutionFound,
     PerceptionError,
     RenderError,
+    SafeStop,
     SafetyViolation,
     SimulationError,
 )
@@ -45,6 +46,7 @@ __all__ = [
     "PerceptionError",
     "RenderError",
     "RunResult",
+    "SafeStop",
     "SafetyViolation",
     "Session",
     "SimulationError",

@@ -5,10 +5,21 @@ A run plays ``episodes`` episodes of a scenario with one controller and writes, 
 * ``config.toml`` — the fully resolved configuration (scenario, supervisor, seed, controller);
 * ``events.jsonl`` — one line per phase transition, report, correction, fault and grading
   result, with simulated time, flushed line by line;
+* ``episodes.jsonl`` — one line per finished episode with everything the metrics are computed
+  from, flushed line by line: a run killed part-way is continued with ``resume=True``
+  (``adaptarm run --resume DIR``), which checks that the configuration matches, skips the
+  episodes already recorded and recomputes the metrics from every line;
 * ``metrics.json`` — the run's metrics, rewritten atomically after every episode (a run that
   fails part-way still leaves the metrics of what it did);
 * ``report.html`` with PNG plots (per-phase success, per-episode outcome, reaction latencies,
   grip forces against crush limits, joint-limit margins).
+
+Nothing is written before every argument, the scenario and the controller are validated: a bad
+configuration leaves an earlier run's files in ``out`` untouched.
+
+A scenario's ``[[faults]]`` are injected by :mod:`adaptarm.sim.faults`, and the watchdogs of
+:mod:`adaptarm.controller.watchdog` stand between the supervisor and the robot in every run;
+``metrics.json`` counts faults by kind, detections by code, recoveries and safe stops.
 
 Grading uses the simulator's ground truth (which bin holds which object, damage, drops); the
 robot's decisions never do.
@@ -17,6 +28,7 @@ robot's decisions never do.
 from __future__ import annotations
 
 import dataclasses
+import gc
 import math
 import time
 from collections.abc import Callable
@@ -27,13 +39,20 @@ from typing import Any
 import numpy as np
 import tomli_w
 
-from adaptarm.errors import AdaptarmError, ConfigError
-from adaptarm.runlog import EventLog, atomic_write_json, atomic_write_text
+from adaptarm.errors import AdaptarmError, ConfigError, SafeStop, SimulationError
+from adaptarm.runlog import (
+    EventLog,
+    atomic_write_json,
+    atomic_write_text,
+    read_events,
+    truncate_after,
+)
 
 CONTROLLERS = ("mpc", "mpc+rl")
 #: The files a run writes into its folder.
 RUN_FILES = (
     "config.toml",
+    "episodes.jsonl",
     "scenario.toml",
     "events.jsonl",
     "metrics.json",
@@ -76,6 +95,10 @@ class EpisodeRecord:
     wall_time: float
     timed_out: bool
     error: str | None = None
+    safe_stop: str | None = None
+    faults: dict[str, int] = field(default_factory=dict)
+    detections: dict[str, int] = field(default_factory=dict)
+    recoveries: int = 0
 
 
 @dataclass
@@ -102,6 +125,11 @@ class RunResult:
         real_time_factor: Simulated seconds per wall second.
         wall_time_s: Wall time [s].
         mpc_solve_ms: p50 and p99 of the MPC solve time [ms].
+        faults_by_kind: Injected faults (activations) per kind.
+        detections_by_code: Watchdog detections (onsets) per code.
+        recoveries: Fallbacks that worked and streams that became healthy again.
+        safe_stops: Episodes ended by a safe stop.
+        safe_stops_by_code: The same, per code.
         episodes_detail: One :class:`EpisodeRecord` per episode.
         out: The output folder, if any.
     """
@@ -127,6 +155,11 @@ class RunResult:
     mpc_solve_ms: dict[str, float] = field(
         default_factory=lambda: {"p50": math.nan, "p99": math.nan}
     )
+    faults_by_kind: dict[str, int] = field(default_factory=dict)
+    detections_by_code: dict[str, int] = field(default_factory=dict)
+    recoveries: int = 0
+    safe_stops: int = 0
+    safe_stops_by_code: dict[str, int] = field(default_factory=dict)
     episodes_detail: list[EpisodeRecord] = field(default_factory=list)
     out: Path | None = None
 
@@ -151,6 +184,11 @@ class RunResult:
             "real_time_factor": self.real_time_factor,
             "wall_time_s": self.wall_time_s,
             "mpc_solve_ms": self.mpc_solve_ms,
+            "faults_by_kind": self.faults_by_kind,
+            "detections_by_code": self.detections_by_code,
+            "recoveries": self.recoveries,
+            "safe_stops": self.safe_stops,
+            "safe_stops_by_code": self.safe_stops_by_code,
             "episodes_detail": [dataclasses.asdict(e) for e in self.episodes_detail],
         }
 
@@ -165,6 +203,9 @@ def _percentiles(values: list[float], scale: float = 1.0) -> dict[str, float]:
 class Session:
     """A multi-episode closed-loop run of one scenario (what :func:`run` drives).
 
+    Everything is validated and built before anything is written: a bad argument, scenario or
+    controller setting raises :class:`~adaptarm.errors.ConfigError` and leaves ``out`` as it was.
+
     Args:
         scenario: Built-in name, a path to a TOML file, or a :class:`Scenario`.
         seed: Seed of episode ``k`` is ``seed + k``.
@@ -173,9 +214,13 @@ class Session:
         perception_factory: Builds the perception for a world; default: the camera pipeline
             of :mod:`adaptarm.perception`. (Tests pass a ground-truth oracle to test the
             controller alone.)
-        supervisor_config: Overrides of :class:`~adaptarm.controller.supervisor.SupervisorConfig`.
+        supervisor_config: A :class:`~adaptarm.controller.supervisor.SupervisorConfig`, or a
+            mapping of overrides of its fields.
         video: Path of an mp4 of the overhead camera, or None.
         viewer: Open MuJoCo's passive viewer when a display exists.
+        resume: Continue the run recorded in ``out`` (its configuration must match): the
+            episodes in ``out/episodes.jsonl`` are kept and :meth:`done` lists them.
+        episodes: The number of episodes planned (saved in ``config.toml``), or None.
     """
 
     def __init__(
@@ -189,8 +234,17 @@ class Session:
         supervisor_config: Any = None,
         video: str | Path | None = None,
         viewer: bool = False,
+        resume: bool = False,
+        episodes: int | None = None,
     ) -> None:
-        from adaptarm.controller.supervisor import Supervisor, SupervisorConfig
+        from adaptarm.controller.supervisor import Supervisor
+        from adaptarm.controller.watchdog import (
+            GuardedIk,
+            GuardedPerception,
+            GuardedRobot,
+            Watchdog,
+        )
+        from adaptarm.sim.faults import CommandFaults, FaultInjector, SensorFaults
         from adaptarm.sim.scenario import Scenario, load_scenario
         from adaptarm.sim.world import World
 
@@ -205,29 +259,77 @@ class Session:
             raise ConfigError(
                 "seed must be an integer", field="seed", value=seed, allowed="0…2³¹−1"
             )
+        if not isinstance(resume, bool):
+            raise ConfigError(
+                f"expected true or false, got {resume!r}",
+                field="resume",
+                value=resume,
+                allowed="True or False",
+            )
+        if resume and out is None:
+            raise ConfigError(
+                "resume needs the folder of the run to continue",
+                field="out",
+                value=None,
+                allowed="the output folder of an earlier run",
+            )
+        for name, value in (("perception_factory", perception_factory),):
+            if value is not None and not callable(value):
+                raise ConfigError(
+                    f"expected a callable, got {type(value).__name__}",
+                    field=name,
+                    value=value,
+                    allowed="a function of the world, or None",
+                )
+        self.out = None if out is None else _check_out(out)
+        self.video = None if video is None else _check_video(video)
+        if not isinstance(viewer, bool):
+            raise ConfigError(
+                f"expected true or false, got {viewer!r}",
+                field="viewer",
+                value=viewer,
+                allowed="True or False",
+            )
         self.scenario = scenario if isinstance(scenario, Scenario) else load_scenario(scenario)
         self.seed = seed
         self.controller = controller
-        self.out = None if out is None else Path(out)
+        self.planned_episodes = episodes
+        self.supervisor_config = _supervisor_config(supervisor_config)
+        _check_periods(self.supervisor_config, self.scenario.sim.timestep)
         self.world = World(self.scenario, seed=seed)
+        self.events: EventLog | None = None
+        self._records: EventLog | None = None
+        faults = self.scenario.faults
+        self.injector = FaultInjector(faults, on_event=self._log) if faults else None
+        robot: Any = self.world
+        if self.injector is not None:
+            robot = SensorFaults(self.world, self.injector)
+        self.robot = robot
+        self.watchdog = Watchdog(
+            self.world.limits.tau_max, on_event=self._log, clock=lambda: self.world.time
+        )
+        self.guarded = GuardedRobot(robot, self.watchdog)
+        self.io: Any = self.guarded
+        if self.injector is not None:
+            self.io = CommandFaults(self.guarded, self.injector)
         if perception_factory is None:
             perception_factory = _default_perception
         self.perception = perception_factory(self.world)
-        self.supervisor_config = supervisor_config or SupervisorConfig()
-        self.events: EventLog | None = None
-        if self.out is not None:
-            self.out.mkdir(parents=True, exist_ok=True)
-            # A new run replaces an earlier run's files in the same folder.
-            for name in RUN_FILES:
-                (self.out / name).unlink(missing_ok=True)
-            self.events = EventLog(self.out / "events.jsonl")
         self.supervisor = Supervisor(
             self.scenario,
-            self.perception,
+            GuardedPerception(self.perception, self.watchdog),
             config=self.supervisor_config,
             physics_dt=self.world.timestep,
             on_event=self._log,
         )
+        self.watchdog.bind(self.supervisor.arm)
+        if self.injector is not None:
+            self.injector.install_controller_faults(
+                self.supervisor.arm, self.supervisor.ik, lambda: self.world.time
+            )
+        # Above the injected faults: a solver failure is retried, then stops safely (it is
+        # never an object's out_of_reach). GuardedIk is a duck-typed IkSolver (same solve()).
+        self.supervisor.ik = GuardedIk(self.supervisor.ik, self.watchdog)  # type: ignore[assignment]
         self.residual = None
         if controller == "mpc+rl":
             try:
@@ -241,14 +343,39 @@ class Session:
                     allowed="mpc",
                 ) from err
             self.residual = load_default_policy()
-        self.video = None if video is None else Path(video)
-        self._viewer = open_viewer(self.world) if viewer else None
         self.result = RunResult(out=self.out)
         self._latencies: list[float] = []
         self._grips: list[tuple[float, float]] = []
         self._margins: list[np.ndarray] = []
         self._solve_times: list[float] = []
         self._io: _Recorder | None = None
+        self._episode_events: dict[str, Any] = {}
+        self._done: set[int] = set()
+        # The models, solvers and renderers built above are tens of thousands of long-lived
+        # objects; frozen, the garbage collector no longer walks them (a full collection took
+        # 18-30 ms, several MPC ticks' worth, while they were tracked).
+        gc.freeze()
+        # Only now, with everything valid, the output folder is touched.
+        if self.out is not None:
+            if resume:
+                self._resume()
+            else:
+                self.out.mkdir(parents=True, exist_ok=True)
+                # A new run replaces an earlier run's files in the same folder.
+                for name in RUN_FILES:
+                    (self.out / name).unlink(missing_ok=True)
+                self.write_config()
+            self.events = EventLog(self.out / "events.jsonl")
+            self._records = EventLog(self.out / "episodes.jsonl")
+            if resume:
+                self.events.write(
+                    {"t": 0.0, "event": "resumed", "episodes_done": sorted(self._done)}
+                )
+        self._viewer = open_viewer(self.world) if viewer else None
+
+    def done(self) -> set[int]:
+        """The episodes already recorded (by an interrupted run that this one resumes)."""
+        return set(self._done)
 
     def _log(self, event: dict[str, Any]) -> None:
         if event.get("event") == "target_moved" and self._io is not None:
@@ -256,13 +383,20 @@ class Session:
             if latency is not None:
                 self._latencies.append(latency)
                 event = {**event, "reaction_latency_graded": latency}
+        kind = event.get("event")
+        counts = self._episode_events
+        if kind == "fault_injected":
+            faults = counts.setdefault("faults", {})
+            faults[event["kind"]] = faults.get(event["kind"], 0) + 1
+        elif kind == "fault_detected":
+            found = counts.setdefault("detections", {})
+            found[event["code"]] = found.get(event["code"], 0) + 1
+        elif kind == "recovered":
+            counts["recoveries"] = counts.get("recoveries", 0) + 1
         if self.events is not None:
             self.events.write(event)
 
-    def write_config(self) -> None:
-        """Write ``config.toml``: the resolved scenario and every setting of the run."""
-        if self.out is None:
-            return
+    def _config_text(self) -> str:
         from adaptarm.sim.scenario import dump_scenario
 
         run = {
@@ -272,26 +406,112 @@ class Session:
                 k: v for k, v in dataclasses.asdict(self.supervisor_config).items() if v is not None
             },
         }
+        if self.planned_episodes is not None:
+            run["episodes"] = self.planned_episodes
         text = "# adaptarm run configuration (fully resolved)\n"
         text += tomli_w.dumps({"run": run}) + "\n# --- scenario ---\n"
-        text += dump_scenario(self.scenario)
-        atomic_write_text(self.out / "config.toml", text)
+        return text + dump_scenario(self.scenario)
+
+    def write_config(self) -> None:
+        """Write ``config.toml``: the resolved scenario and every setting of the run."""
+        if self.out is None:
+            return
+        from adaptarm.sim.scenario import dump_scenario
+
+        atomic_write_text(self.out / "config.toml", self._config_text())
         # The scenario alone, loadable again: `adaptarm run --scenario <out>/scenario.toml`.
         atomic_write_text(self.out / "scenario.toml", dump_scenario(self.scenario))
 
+    def _resume(self) -> None:
+        """Check the stored configuration, load the recorded episodes, drop a torn tail."""
+        import tomllib
+
+        assert self.out is not None
+        path = self.out / "config.toml"
+        if not path.is_file():
+            raise ConfigError(
+                f"nothing to resume in {self.out}: no config.toml",
+                field="resume",
+                value=str(self.out),
+                allowed="the output folder of an earlier run",
+            )
+        try:
+            stored = tomllib.loads(path.read_text(encoding="utf-8"))
+        except (OSError, ValueError) as err:
+            raise ConfigError(
+                f"cannot read {path}: {err}",
+                field="resume",
+                value=str(path),
+                allowed="a config.toml written by adaptarm",
+            ) from err
+        wanted = tomllib.loads(self._config_text())
+        stored.get("run", {}).pop("episodes", None)
+        wanted.get("run", {}).pop("episodes", None)
+        difference = _first_difference(stored, wanted)
+        if difference is not None:
+            key, old, new = difference
+            raise ConfigError(
+                f"the run in {self.out} was made with {key} = {old!r}, not {new!r}; resume "
+                "with the same settings (or start a new run in another folder)",
+                field=key,
+                value=new,
+                allowed=repr(old),
+            )
+        records = self.out / "episodes.jsonl"
+        lines: list[dict[str, Any]] = []
+        if records.is_file():
+            truncate_after(records, lambda e: True)  # a torn last line goes
+            lines = read_events(records)
+        for line in lines:
+            self._absorb(line)
+        self._done = {int(line["record"]["episode"]) for line in lines}
+        if lines:
+            self.supervisor_state(lines[-1].get("supervisor_stats"))
+        events = self.out / "events.jsonl"
+        if events.is_file():
+            # Events after the last recorded episode belong to the one that was interrupted:
+            # it is played again, so they go (no episode's events appear twice).
+            done = self._done
+            truncate_after(
+                events,
+                lambda e: e.get("event") == "graded" and e.get("episode") in done,
+                keep_prefix_only=True,
+            )
+        self.result.episodes_detail.sort(key=lambda r: r.episode)
+
+    def supervisor_state(self, stats: Any) -> None:
+        """Restore the supervisor's per-phase statistics (the seed's rolling windows)."""
+        from collections import deque
+
+        from adaptarm.controller.supervisor import Phase
+
+        if not isinstance(stats, dict):
+            return
+        for phase in Phase:
+            entry = stats.get(phase.value)
+            if isinstance(entry, dict):
+                st = self.supervisor.stats[phase]
+                st.attempts = int(entry.get("attempts", 0))
+                st.successes = int(entry.get("successes", 0))
+                st.window = deque(bool(x) for x in entry.get("window", []))
+
     def run_episode(self, k: int) -> EpisodeRecord:
-        """Play and grade episode ``k`` (seed ``seed + k``)."""
+        """Play and grade episode ``k`` (seed ``seed + k``); record it in ``episodes.jsonl``."""
         from adaptarm.controller.supervisor import Phase
 
         world, sup = self.world, self.supervisor
         seed = self.seed + k
-        world.reset(seed=seed, episode=k)
+        self._episode_events = {}
+        self.robot.reset(seed=seed, episode=k)
+        self.watchdog.reset(k)
         before = {p: (sup.stats[p].attempts, sup.stats[p].successes) for p in Phase}
+        latencies_before = len(self._latencies)
         wall0 = time.perf_counter()
         t0 = world.time
         error = None
+        safe_stop = None
         outcome = None
-        io = _Recorder(world, sup, self.video, k, self._viewer)
+        io = _Recorder(world, sup, self.video, k, self._viewer, io=self.io)
         self._io = io
         gen = sup.episode(io, k)
         try:
@@ -301,36 +521,116 @@ class Session:
                 action = self.residual.act(point) if self.residual is not None else None
         except StopIteration as stop:
             outcome = stop.value
+        except SafeStop as err:
+            error = f"SafeStop: {err}"
+            safe_stop = err.code
+            self.watchdog.safe_hold(self.guarded, sup.arm, err)
+        except SimulationError as err:
+            # MuJoCo has reset the diverged state already: nothing is left to hold.
+            error = f"SimulationError: {err}"
+            safe_stop = f"W_SIM_{(err.reason or 'error').upper()}"
+            self.watchdog.counters.safe_stops += 1
+            self._log(
+                {
+                    "t": world.time,
+                    "episode": k,
+                    "event": "safe_stop",
+                    "code": safe_stop,
+                    "reason": str(err),
+                    "outcome": "episode ended (the simulation state was lost)",
+                }
+            )
         except AdaptarmError as err:
             error = f"{type(err).__name__}: {err}"
             self._log({"t": world.time, "episode": k, "event": "episode_error", "error": error})
         finally:
             io.close()
             self._io = None
-        self.result.missed_changes += io.missed_changes
+            if self.injector is not None:
+                self.robot.finish()
         wall = time.perf_counter() - wall0
         for event in world.counters.events:  # the world's own events: pushes, crushes, drops
             self._log({"episode": k, "source": "world", **event})
-        record = self._grade(k, seed, outcome, error, world.time - t0, wall)
+        infeasible: list[dict[str, Any]] = []
+        record = self._grade(k, seed, outcome, error, world.time - t0, wall, infeasible)
+        counts = self._episode_events
+        record.safe_stop = safe_stop
+        record.faults = dict(counts.get("faults", {}))
+        record.detections = dict(counts.get("detections", {}))
+        record.recoveries = int(counts.get("recoveries", 0))
+        phases = {}
         for phase, key in (
             (Phase.GRASP, "grasp"),
             (Phase.TRANSPORT, "transport"),
             (Phase.DELIVERY, "delivery"),
         ):
-            count = self.result.phases[key]
-            count.attempts += sup.stats[phase].attempts - before[phase][0]
-            count.successes += sup.stats[phase].successes - before[phase][1]
-        if outcome is not None:
-            self._grips += outcome.grip_forces
-        self._solve_times += sup.arm.counters.solve_times
-        report = sup.safety.report
-        for kind, n in report.counts.items():
-            self.result.safety_by_kind[kind] = self.result.safety_by_kind.get(kind, 0) + n
+            phases[key] = [
+                sup.stats[phase].attempts - before[phase][0],
+                sup.stats[phase].successes - before[phase][1],
+            ]
+        line = {
+            "record": dataclasses.asdict(record),
+            "phases": phases,
+            "infeasible": infeasible,
+            "latencies": self._latencies[latencies_before:],
+            "grips": [list(g) for g in outcome.grip_forces] if outcome is not None else [],
+            "solve_times": [round(x, 7) for x in sup.arm.counters.solve_times],
+            "safety_by_kind": dict(sup.safety.report.counts),
+            "missed_changes": io.missed_changes,
+            "supervisor_stats": {
+                p.value: {
+                    "attempts": sup.stats[p].attempts,
+                    "successes": sup.stats[p].successes,
+                    "window": list(sup.stats[p].window),
+                }
+                for p in Phase
+            },
+        }
+        del self._latencies[latencies_before:]  # _absorb adds them back, as on resume
         self._log({"t": world.time, "episode": k, "event": "graded", **dataclasses.asdict(record)})
+        if self._records is not None:
+            self._records.write(line)
+        self._absorb(line)
+        self._done.add(k)
         return record
 
+    def _absorb(self, line: dict[str, Any]) -> None:
+        """Add one recorded episode to the run's totals (also for episodes read on resume)."""
+        fields = {f.name for f in dataclasses.fields(EpisodeRecord)}
+        record = EpisodeRecord(**{k: v for k, v in line["record"].items() if k in fields})
+        r = self.result
+        r.episodes_detail.append(record)
+        for key, (attempts, successes) in line.get("phases", {}).items():
+            count = r.phases.setdefault(key, PhaseCount())
+            count.attempts += int(attempts)
+            count.successes += int(successes)
+        r.infeasible += line.get("infeasible", [])
+        self._latencies += [float(x) for x in line.get("latencies", [])]
+        self._grips += [(float(a), float(b)) for a, b in line.get("grips", [])]
+        self._solve_times += [float(x) for x in line.get("solve_times", [])]
+        for kind, n in line.get("safety_by_kind", {}).items():
+            r.safety_by_kind[kind] = r.safety_by_kind.get(kind, 0) + int(n)
+        r.missed_changes += int(line.get("missed_changes", 0))
+        for kind, n in record.faults.items():
+            r.faults_by_kind[kind] = r.faults_by_kind.get(kind, 0) + int(n)
+        for code, n in record.detections.items():
+            r.detections_by_code[code] = r.detections_by_code.get(code, 0) + int(n)
+        r.recoveries += record.recoveries
+        if record.safe_stop is not None:
+            r.safe_stops += 1
+            r.safe_stops_by_code[record.safe_stop] = (
+                r.safe_stops_by_code.get(record.safe_stop, 0) + 1
+            )
+
     def _grade(
-        self, k: int, seed: int, outcome: Any, error: str | None, sim_time: float, wall: float
+        self,
+        k: int,
+        seed: int,
+        outcome: Any,
+        error: str | None,
+        sim_time: float,
+        wall: float,
+        infeasible: list[dict[str, Any]],
     ) -> EpisodeRecord:
         world = self.world
         truth = world.truth()
@@ -349,7 +649,7 @@ class Session:
             ok = expected is not None and expected == r.code
             correct += int(ok)
             wrong += int(not ok)
-            self.result.infeasible.append(
+            infeasible.append(
                 {
                     "episode": k,
                     "object": name,
@@ -421,6 +721,8 @@ class Session:
         self.world.close()
         if self.events is not None:
             self.events.close()
+        if self._records is not None:
+            self._records.close()
 
 
 class _Recorder:
@@ -436,9 +738,17 @@ class _Recorder:
     FPS = 10
 
     def __init__(
-        self, world: Any, supervisor: Any, path: Path | None, episode: int, viewer: Any = None
+        self,
+        world: Any,
+        supervisor: Any,
+        path: Path | None,
+        episode: int,
+        viewer: Any = None,
+        io: Any = None,
     ) -> None:
         self.world = world
+        #: What the supervisor drives: the world behind its fault injection and watchdogs.
+        self.io = world if io is None else io
         self.supervisor = supervisor
         self.viewer = viewer
         self._writer = None
@@ -459,7 +769,7 @@ class _Recorder:
         self.missed_changes = 0
 
     def __getattr__(self, name: str) -> Any:
-        return getattr(self.world, name)
+        return getattr(self.io, name)
 
     def _watch(self) -> None:
         target = self.supervisor.target
@@ -491,7 +801,7 @@ class _Recorder:
 
     def step(self, tau: Any, gripper: Any = None, n: int = 1) -> None:
         """Step the world; every 1/FPS s of simulated time add a video frame / sync the viewer."""
-        self.world.step(tau, gripper, n)
+        self.io.step(tau, gripper, n)
         self._watch()
         if self.world.time < self._next:
             return
@@ -565,6 +875,8 @@ def run(
     viewer: bool = False,
     progress: Callable[[int, EpisodeRecord], None] | None = None,
     perception_factory: Callable[[Any], Any] | None = None,
+    supervisor_config: Any = None,
+    resume: bool = False,
 ) -> RunResult:
     """Play ``episodes`` closed-loop episodes of ``scenario`` and return their metrics.
 
@@ -574,21 +886,34 @@ def run(
         episodes: Number of episodes (≥ 1).
         seed: Seed of the first episode; episode k uses ``seed + k``.
         controller: ``"mpc"`` (the model-based stack) or ``"mpc+rl"`` (with the residual policy).
-        out: Folder for ``config.toml``, ``events.jsonl``, ``metrics.json`` and ``report.html``.
+        out: Folder for ``config.toml``, ``events.jsonl``, ``episodes.jsonl``, ``metrics.json``
+            and ``report.html``.
         video: Write an mp4 of the overhead camera here.
         viewer: Open MuJoCo's passive viewer (needs a display).
         progress: Called after each episode with its index and record.
         perception_factory: Replace the camera perception (testing the controller alone).
+        supervisor_config: Supervisor settings (a ``SupervisorConfig`` or a mapping of
+            overrides).
+        resume: Continue the interrupted run in ``out``: the settings must match the stored
+            ``config.toml``; recorded episodes are not played again.
 
     Returns:
         The run's :class:`RunResult`; the same numbers are in ``out/metrics.json``.
 
     Raises:
-        ConfigError: For a bad argument (named in the message).
+        ConfigError: For a bad argument (named in the message), or a resume whose settings
+            differ from the stored run's.
     """
     if not (isinstance(episodes, int) and not isinstance(episodes, bool) and episodes >= 1):
         raise ConfigError(
             "must be a whole number ≥ 1", field="episodes", value=episodes, allowed="≥ 1"
+        )
+    if progress is not None and not callable(progress):
+        raise ConfigError(
+            f"expected a callable, got {type(progress).__name__}",
+            field="progress",
+            value=progress,
+            allowed="a function (episode, record), or None",
         )
     session = Session(
         scenario,
@@ -596,14 +921,18 @@ def run(
         controller=controller,
         out=out,
         perception_factory=perception_factory,
+        supervisor_config=supervisor_config,
         video=video,
         viewer=viewer,
+        resume=resume,
+        episodes=episodes,
     )
+    done = session.done()
     try:
-        session.write_config()
         for k in range(episodes):
+            if k in done:
+                continue
             record = session.run_episode(k)
-            session.result.episodes_detail.append(record)
             session.write_metrics()
             if progress is not None:
                 progress(k, record)
@@ -616,3 +945,99 @@ def run(
             write_report(session.out, result, session)
         session.close()
     return result
+
+
+def _check_out(out: Any) -> Path:
+    if not isinstance(out, str | Path) or not str(out).strip():
+        raise ConfigError(
+            f"expected a folder path, got {type(out).__name__} {out!r}",
+            field="out",
+            value=out,
+            allowed="a path (str or Path) of a folder, or None",
+        )
+    path = Path(out)
+    if path.exists() and not path.is_dir():
+        raise ConfigError(
+            f"{path} exists and is not a folder",
+            field="out",
+            value=str(path),
+            allowed="a folder, or a path that does not exist yet",
+        )
+    return path
+
+
+def _check_video(video: Any) -> Path:
+    if not isinstance(video, str | Path) or not str(video).endswith(".mp4"):
+        raise ConfigError(
+            f"expected the path of an .mp4 file, got {video!r}",
+            field="video",
+            value=video,
+            allowed="a path ending in .mp4, or None",
+        )
+    path = Path(video)
+    if path.is_dir():
+        raise ConfigError(
+            f"{path} is a folder", field="video", value=str(path), allowed="a file path"
+        )
+    return path
+
+
+def _supervisor_config(value: Any) -> Any:
+    from collections.abc import Mapping
+
+    from adaptarm._schema import build
+    from adaptarm.controller.supervisor import SupervisorConfig
+
+    if value is None:
+        return SupervisorConfig()
+    if isinstance(value, SupervisorConfig):
+        return value
+    if isinstance(value, Mapping):
+        return build(SupervisorConfig, value, field="supervisor")
+    raise ConfigError(
+        f"expected a SupervisorConfig or a mapping, got {type(value).__name__}",
+        field="supervisor_config",
+        value=value,
+        allowed="a SupervisorConfig, a mapping of its fields, or None",
+    )
+
+
+def _check_periods(config: Any, dt: float) -> None:
+    """Every period of the supervisor is a whole number of physics steps (never rounded)."""
+    for name in ("decision_period", "perception_period", "perception_delay", "view_settle"):
+        value = getattr(config, name)
+        if not (isinstance(value, int | float) and math.isfinite(value) and value >= 0):
+            raise ConfigError(
+                "must be a finite number ≥ 0",
+                field=f"supervisor.{name}",
+                value=value,
+                allowed=f"k × {dt:g} s for an integer k ≥ 0",
+            )
+        ratio = value / dt
+        if abs(ratio - round(ratio)) > 1e-6 or (name == "decision_period" and ratio < 0.5):
+            raise ConfigError(
+                f"{value:g} s is not a whole multiple of the physics step {dt:g} s",
+                field=f"supervisor.{name}",
+                value=value,
+                allowed=f"k × {dt:g} s for an integer k ≥ 1",
+            )
+
+
+def _first_difference(old: Any, new: Any, path: str = "") -> tuple[str, Any, Any] | None:
+    """The first key (dotted path) where two parsed TOML documents differ."""
+    if isinstance(old, dict) and isinstance(new, dict):
+        for key in sorted(set(old) | set(new)):
+            where = f"{path}.{key}" if path else str(key)
+            if key not in old or key not in new:
+                return where, old.get(key), new.get(key)
+            found = _first_difference(old[key], new[key], where)
+            if found is not None:
+                return found
+        return None
+    if isinstance(old, list) and isinstance(new, list) and len(old) == len(new):
+        for i, (a, b) in enumerate(zip(old, new, strict=True)):
+            found = _first_difference(a, b, f"{path}[{i}]")
+            if found is not None:
+                return found
+        return None
+    return None if old == new else (path, old, new)

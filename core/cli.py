@@ -10,6 +10,7 @@ import argparse
 import sys
 from collections.abc import Sequence
 from pathlib import Path
+from typing import Any
 
 from adaptarm.errors import AdaptarmError, ConfigError
 
@@ -23,6 +24,16 @@ def _positive_int(text: str) -> int:
         raise argparse.ArgumentTypeError(f"{text!r} is not a whole number") from None
     if value < 1:
         raise argparse.ArgumentTypeError(f"{value} is not ≥ 1")
+    return value
+
+
+def _seed(text: str) -> int:
+    try:
+        value = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"{text!r} is not a whole number") from None
+    if not 0 <= value < 2**31:
+        raise argparse.ArgumentTypeError(f"{value} is not in 0…2147483647")
     return value
 
 
@@ -64,17 +75,70 @@ def _cmd_demo(args: argparse.Namespace) -> int:
     return 0
 
 
+def _resume_settings(args: argparse.Namespace) -> None:
+    """Fill the settings not given on the command line from the run folder being resumed."""
+    import tomllib
+
+    folder = Path(args.resume)
+    config = folder / "config.toml"
+    if args.out is not None and Path(args.out) != folder:
+        raise ConfigError(
+            f"--out {args.out} differs from --resume {folder}",
+            field="--out",
+            value=args.out,
+            allowed="no --out with --resume (the run continues in its own folder)",
+        )
+    if not config.is_file():
+        raise ConfigError(
+            f"nothing to resume in {folder}: no config.toml",
+            field="--resume",
+            value=str(folder),
+            allowed="the output folder of an earlier `adaptarm run`",
+        )
+    try:
+        stored = tomllib.loads(config.read_text(encoding="utf-8")).get("run", {})
+    except (OSError, ValueError) as err:
+        raise ConfigError(
+            f"cannot read {config}: {err}",
+            field="--resume",
+            value=str(config),
+            allowed="a config.toml written by adaptarm",
+        ) from err
+    args.out = str(folder)
+    if args.scenario is None:
+        args.scenario = str(folder / "scenario.toml")
+    if args.seed is None:
+        args.seed = stored.get("seed", 0)
+    if args.controller is None:
+        args.controller = stored.get("controller", "mpc")
+    if args.episodes is None:
+        args.episodes = stored.get("episodes", 1)
+
+
 def _cmd_run(args: argparse.Namespace) -> int:
     from tqdm import tqdm
 
     from adaptarm.api import run
     from adaptarm.sim.scenario import load_scenario
 
+    if args.resume is not None:
+        _resume_settings(args)
+    args.scenario = "default" if args.scenario is None else args.scenario
+    args.seed = 0 if args.seed is None else args.seed
+    args.controller = "mpc" if args.controller is None else args.controller
+    args.episodes = 1 if args.episodes is None else args.episodes
+    args.out = "runs/latest" if args.out is None else args.out
     scenario = load_scenario(args.scenario)  # a bad name or file fails here, before any output
     out = Path(args.out)
-    bar = tqdm(total=args.episodes, unit="episode", desc=f"{args.scenario} ({args.controller})")
+    # The bar starts with the first finished episode: an invalid setting (found by run() before
+    # it plays anything) stays one line on stderr.
+    bars: list[Any] = []
 
     def progress(k: int, record: object) -> None:
+        if not bars:
+            desc = f"{args.scenario} ({args.controller})"
+            bars.append(tqdm(total=args.episodes, initial=k, unit="episode", desc=desc))
+        bar = bars[0]
         bar.update(1)
         bar.set_postfix(
             delivered=f"{getattr(record, 'delivered', 0)}/{getattr(record, 'objects', 0)}"
@@ -90,9 +154,11 @@ def _cmd_run(args: argparse.Namespace) -> int:
             video=args.video,
             viewer=args.viewer,
             progress=progress,
+            resume=args.resume is not None,
         )
     finally:
-        bar.close()
+        for bar in bars:
+            bar.close()
     m = result.to_dict()
     rows = [
         ("episodes", m["episodes"]),
@@ -121,6 +187,12 @@ def _cmd_run(args: argparse.Namespace) -> int:
     return 0
 
 
+def _cmd_train(args: argparse.Namespace) -> int:
+    from adaptarm.policies.train import run_from_args
+
+    return run_from_args(args)
+
+
 def build_parser() -> argparse.ArgumentParser:
     """The parser of every sub-command (also used to document the CLI)."""
     parser = _Parser(prog="adaptarm", description="A simulated autonomous, adaptive robot arm.")
@@ -128,19 +200,37 @@ def build_parser() -> argparse.ArgumentParser:
     p = sub.add_parser("scenarios", help="list the built-in scenarios")
     p.set_defaults(func=_cmd_scenarios)
     p = sub.add_parser("run", help="closed-loop episodes of a scenario; writes a report")
-    p.add_argument("--scenario", default="default", help="built-in name or path to a .toml file")
-    p.add_argument("--episodes", type=_positive_int, default=1, help="number of episodes")
-    p.add_argument("--seed", type=int, default=0, help="seed of the first episode")
-    p.add_argument("--controller", choices=("mpc", "mpc+rl"), default="mpc")
-    p.add_argument("--out", default="runs/latest", help="output folder")
+    # Defaults are filled in by _cmd_run: with --resume they come from the run being continued.
+    p.add_argument(
+        "--scenario", default=None, help="built-in name or path to a .toml file (default: default)"
+    )
+    p.add_argument(
+        "--episodes", type=_positive_int, default=None, help="number of episodes (default: 1)"
+    )
+    p.add_argument(
+        "--seed", type=_seed, default=None, help="seed of the first episode (default: 0)"
+    )
+    p.add_argument("--controller", choices=("mpc", "mpc+rl"), default=None)
+    p.add_argument("--out", default=None, help="output folder (default: runs/latest)")
+    p.add_argument(
+        "--resume",
+        metavar="DIR",
+        default=None,
+        help="continue the interrupted run in DIR (its settings; recorded episodes are kept)",
+    )
     p.add_argument("--video", default=None, help="write an mp4 of the overhead camera here")
     p.add_argument("--viewer", action="store_true", help="open MuJoCo's viewer (needs a display)")
     p.set_defaults(func=_cmd_run)
     p = sub.add_parser("demo", help="scripted tour of the arm in a scenario; writes pictures")
     p.add_argument("--scenario", default="default", help="built-in name or path to a .toml file")
-    p.add_argument("--seed", type=int, default=0, help="random seed")
+    p.add_argument("--seed", type=_seed, default=0, help="random seed")
     p.add_argument("--out", default="runs/demo", help="output folder")
     p.set_defaults(func=_cmd_demo)
+    from adaptarm.policies.train import build_parser as build_train_parser
+
+    p = sub.add_parser("train", help="train the residual SAC policy (TensorBoard, checkpoints)")
+    build_train_parser(p)
+    p.set_defaults(func=_cmd_train)
     return parser
 
 

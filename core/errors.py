@@ -95,3 +95,17 @@ class PerceptionError(AdaptarmError, RuntimeError):
 
 class SafetyViolation(AdaptarmError, RuntimeError):
     """A command or a measured state broke a safety limit (raised in strict mode)."""
+
+
+class SafeStop(AdaptarmError, RuntimeError):
+    """A watchdog stopped the episode: the arm is held at zero velocity, the hand unchanged.
+
+    Attributes:
+        code: Machine-readable reason (``"W_COMMAND_INVALID"``, ``"W_TRACKING"``, ...).
+        time: Simulation time [s] of the decision.
+    """
+
+    def __init__(self, code: str, message: str, *, time: float = float("nan")) -> None:
+        self.code = code
+        self.time = time
+        super().__init__(message)

@@ -12,7 +12,7 @@ import json
 import math
 import os
 import tempfile
-from collections.abc import Mapping
+from collections.abc import Callable, Mapping
 from pathlib import Path
 from typing import IO, Any
 
@@ -110,3 +110,42 @@ def read_events(path: str | Path) -> list[dict[str, Any]]:
             except json.JSONDecodeError:
                 continue
     return events
+
+
+def truncate_after(
+    path: str | Path,
+    keep: Callable[[dict[str, Any]], bool],
+    *,
+    keep_prefix_only: bool = False,
+) -> int:
+    """Cut a JSON-lines file after its last complete line (or its last line that ``keep`` likes).
+
+    A writer killed with SIGKILL may leave a torn last line; appending after it would glue the
+    next line onto it. With ``keep_prefix_only`` the file ends after the last valid line for
+    which ``keep(line)`` is true (nothing is left if there is none).
+
+    Args:
+        path: The file.
+        keep: Which lines may end the file.
+        keep_prefix_only: Cut after the last line ``keep`` accepts, not after the last valid one.
+
+    Returns:
+        The new size of the file [bytes].
+    """
+    path = Path(path)
+    end = 0
+    offset = 0
+    with open(path, "rb") as handle:
+        for raw in handle:
+            offset += len(raw)
+            if not raw.endswith(b"\n"):
+                break  # torn: the writer died in the middle of this line
+            try:
+                event = json.loads(raw)
+            except ValueError:
+                break
+            if not keep_prefix_only or (isinstance(event, dict) and keep(event)):
+                end = offset
+    if end != path.stat().st_size:
+        os.truncate(path, end)
+    return end

@@ -215,11 +215,20 @@ class Classifier:
             raise PerceptionError(
                 f"{path} is not an adaptarm classifier weights file of format {WEIGHTS_FORMAT}"
             )
-        shapes = tuple(blob["shape_classes"])
-        materials = tuple(blob["material_classes"])
-        net = ObjectNet(len(shapes), len(materials), int(blob["width"]))
-        net.load_state_dict(blob["state_dict"])
-        temp = tuple(float(t) for t in blob.get("temperature", (1.0, 1.0)))
+        try:
+            shapes = tuple(str(c) for c in blob["shape_classes"])
+            materials = tuple(str(c) for c in blob["material_classes"])
+            net = ObjectNet(len(shapes), len(materials), int(blob["width"]))
+            net.load_state_dict(blob["state_dict"])
+            temp = tuple(float(t) for t in blob.get("temperature", (1.0, 1.0)))
+            if len(temp) != 2 or not all(math.isfinite(t) and t > 0 for t in temp):
+                raise ValueError(f"temperature must be two finite numbers > 0, got {temp}")
+        # A format tag with missing keys, wrong shapes or bad values is a foreign file too.
+        except (KeyError, TypeError, ValueError, RuntimeError) as err:
+            raise PerceptionError(
+                f"{path} is not a valid adaptarm classifier weights file of format "
+                f"{WEIGHTS_FORMAT}: {type(err).__name__}: {err}"
+            ) from err
         return cls(net, shapes, materials, (temp[0], temp[1]))
 
     def save(self, path: str | Path, extra: dict[str, Any] | None = None) -> None:

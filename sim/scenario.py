@@ -49,6 +49,7 @@ from adaptarm.models.catalog import (
     shape_volume,
     size_description,
 )
+from adaptarm.sim.faults import FaultSpec
 
 __all__ = [
     "BinSpec",
@@ -89,6 +90,9 @@ EXPECTED_CODES = (
     "no_bin",
 )
 MAX_MASS = 100.0  # [kg] largest mass override
+#: Largest horizontal distance [m] of a bin's centre from the base: the Panda reaches ~0.855 m
+#: from its shoulder, and placing needs the hand vertical above the bin's floor.
+BIN_REACH = 0.8
 MAX_LIGHTS = 8  # MuJoCo renders at most 8 lights at once
 _WORLD_LIMIT = 10.0  # [m] every coordinate lies within ±this (catches unit mistakes: mm for m)
 _YAW_LIMIT = 2.0 * math.pi  # [rad]
@@ -923,6 +927,7 @@ class Scenario:
         lighting: Lights.
         disturbances: Differences between the world and the robot's model.
         randomize: Per-episode pose jitter.
+        faults: Faults injected during every episode (:mod:`adaptarm.sim.faults`).
         source: The file the scenario was read from (not compared, not saved).
     """
 
@@ -936,6 +941,7 @@ class Scenario:
     lighting: LightingSpec = field(default_factory=LightingSpec)
     disturbances: DisturbanceSpec = field(default_factory=DisturbanceSpec)
     randomize: RandomizeSpec = field(default_factory=RandomizeSpec)
+    faults: tuple[FaultSpec, ...] = ()
     source: Path | None = field(default=None, compare=False)
 
     def __post_init__(self) -> None:
@@ -952,6 +958,15 @@ class Scenario:
         set_field(self, "bins", _check_items(self.bins, BinSpec, "bins"))
         set_field(self, "obstacles", _check_items(self.obstacles, ObstacleSpec, "obstacles"))
         set_field(self, "objects", _check_items(self.objects, ObjectSpec, "objects"))
+        set_field(self, "faults", _check_items(self.faults, FaultSpec, "faults"))
+        for i, fault in enumerate(self.faults):
+            if fault.start > self.sim.episode_time:
+                raise ConfigError(
+                    f"fault {fault.kind!r} starts at {fault.start:g} s, after the episode ends",
+                    field=f"faults[{i}].start",
+                    value=fault.start,
+                    allowed=f"0 <= start <= sim.episode_time = {self.sim.episode_time:g} s",
+                )
         if self.source is not None:
             set_field(self, "source", Path(self.source))
         self._check_names()
@@ -1009,6 +1024,15 @@ class Scenario:
                     field=f"bins[{i}].position",
                     value=b.position,
                     allowed=self._table_text(),
+                )
+            reach = math.hypot(*b.position)
+            if reach > BIN_REACH:
+                raise ConfigError(
+                    f"bin {b.name!r} is {reach:.3f} m from the robot base, beyond the arm's "
+                    f"workspace for placing ({BIN_REACH:g} m)",
+                    field=f"bins[{i}].position",
+                    value=b.position,
+                    allowed=f"a centre within {BIN_REACH:g} m of (0, 0)",
                 )
             if _penetration(fp, base) > OVERLAP_TOLERANCE:
                 raise ConfigError(
@@ -1249,6 +1273,7 @@ class Scenario:
             "bins": [b.to_dict() for b in self.bins],
             "obstacles": [o.to_dict() for o in self.obstacles],
             "objects": [o.to_dict() for o in self.objects],
+            "faults": [f.to_dict() for f in self.faults],
         }
 
 
@@ -1320,6 +1345,7 @@ def scenario_from_dict(
         "lighting": section(LightingSpec, {"lights": items(LightSpec)}),
         "disturbances": section(DisturbanceSpec, {"sensors": section(SensorNoiseSpec)}),
         "randomize": section(RandomizeSpec),
+        "faults": items(FaultSpec),
     }
     return build(
         Scenario,

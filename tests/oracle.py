@@ -57,12 +57,15 @@ class OraclePerception:
         """Nothing to forget."""
 
     def perceive(self, frame: Any, q: np.ndarray, gripper_width: float = 0.08) -> OracleScene:
-        """Every object on the table (not in a bin, not held, not dropped) from the truth."""
+        """Every object on the table (not in a bin, not held, not on the floor) from the truth.
+
+        An object dropped back onto the table is seen again, as a camera would see it.
+        """
         objects = []
         for k, (state, spec) in enumerate(
             zip(self.world.truth(), self.world.active_scenario.objects, strict=True)
         ):
-            if state.bin is not None or state.held or state.dropped or state.position[2] < -0.05:
+            if state.bin is not None or state.held or state.position[2] < -0.05:
                 continue
             R = Rotation.from_quat(state.quat[[1, 2, 3, 0]])
             if spec.shape == Shape.CYLINDER and spec.lying:

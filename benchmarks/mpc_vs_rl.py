@@ -1,0 +1,293 @@
+"""MPC alone against MPC + residual SAC (and from-scratch baselines) on the disturbance suite.
+
+Run: ``.venv/bin/python benchmarks/mpc_vs_rl.py [--quick] [--policy FILE] [--baseline NAME=ZIP]
+[--disturbances nominal,heavy,...] [--seeds 5] [--curves RUN_DIR] [--out runs/bench_mpc_vs_rl]``.
+
+Every method plays the same episodes: for each disturbance, each training object alone on the
+table and each held-out seed (from :data:`SEED_BASE`, which no training run or test uses), the
+environment is reset with that seed and that draw fixed, so the world, the object jitter and the
+sensor noise are the same for every method. Methods:
+
+* ``mpc`` — the zero action (the MPC alone, exactly);
+* ``mpc+rl`` — the residual policy file (default: the shipped one);
+* ``--baseline NAME=ZIP`` — an SB3 model zip (e.g. from-scratch ``sac`` or ``sac-her``,
+  trained by ``adaptarm train --algo ...``) acting deterministically. These zips are our own
+  training outputs; SB3 zips hold pickled objects, so never pass one from elsewhere.
+
+Per method and disturbance: success rate with a Wilson 95 % interval, per-phase success, time
+per delivery, placement error (object centre to the release point the supervisor chose, in
+the plane), peak contact
+force over the crush limit, damaged and dropped objects, safety violations. Prints JSON and a
+table, writes ``results.json`` and ``results.md`` into ``--out``; with ``--curves RUN_DIR`` also
+the training curves of that run (``curves.png``, ``curves.json``) from its TensorBoard logs.
+``--quick`` plays one seed of three disturbances (a smoke test, a few minutes).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import time
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from adaptarm.controller.supervisor import Phase
+from adaptarm.policies.disturbances import DISTURBANCE_NAMES
+from adaptarm.policies.envs import TRAINING_OBJECTS, EnvConfig, ResidualEnv, ResidualGoalEnv
+
+#: Seeds from here on are used by no test and no training run.
+SEED_BASE = 50_000
+
+
+def wilson(successes: int, n: int, z: float = 1.96) -> tuple[float, float]:
+    """Wilson score interval of a binomial proportion (95 % for z = 1.96)."""
+    if n == 0:
+        return (math.nan, math.nan)
+    p = successes / n
+    denom = 1 + z * z / n
+    centre = (p + z * z / (2 * n)) / denom
+    half = z * math.sqrt(p * (1 - p) / n + z * z / (4 * n * n)) / denom
+    return (max(0.0, centre - half), min(1.0, centre + half))
+
+
+def _actor(method: str, spec: str | None) -> tuple[Any, bool]:
+    """(act(env) -> action, needs the goal env) for a method."""
+    if method == "mpc":
+        return (lambda env: np.zeros(6, np.float32)), False
+    if method == "mpc+rl":
+        from adaptarm.policies.residual import load_default_policy, load_policy
+
+        policy = load_policy(spec) if spec else load_default_policy()
+
+        def act(env: Any) -> Any:
+            return policy.action_at(env._point).astype(np.float32)
+
+        act.reset = policy.reset  # type: ignore[attr-defined]
+        return act, False
+    from stable_baselines3 import DDPG, SAC
+
+    assert spec is not None
+    cls = DDPG if "ddpg" in method else SAC
+    model = cls.load(spec, device="cpu")
+    goal = "her" in method
+
+    def act_sb3(env: Any) -> Any:
+        obs = env._observe()
+        action, _ = model.predict(obs, deterministic=True)
+        return action
+
+    return act_sb3, goal
+
+
+def play(method: str, spec: str | None, config: EnvConfig, episodes: list[tuple[str, str, int]]):
+    """Play ``episodes`` (disturbance, object, seed) with one method; one record each."""
+    act, goal = _actor(method, spec)
+    env = (ResidualGoalEnv if goal else ResidualEnv)(config)
+    records = []
+    try:
+        for name, obj, seed in episodes:
+            env.reset(seed=seed, options={"disturbance": name, "objects": (obj,)})
+            if hasattr(act, "reset"):
+                act.reset()
+            before = {
+                p: (env.supervisor.stats[p].attempts, env.supervisor.stats[p].successes)
+                for p in Phase
+            }
+            wall0 = time.perf_counter()
+            steps = 0
+            while True:
+                _, _, term, trunc, info = env.step(act(env))
+                steps += 1
+                if term or trunc:
+                    break
+            truth = env.world.truth()[0]
+            spec_obj = env.world.active_scenario.objects[0]
+            bin_spec = next(b for b in env.base.bins if spec_obj.material in b.accepts)
+            crush = spec_obj.crush_limit(env.world.catalog)
+            stats = env.supervisor.stats
+            records.append(
+                {
+                    "disturbance": name,
+                    "object": obj,
+                    "seed": seed,
+                    "success": bool(info["is_success"]),
+                    "sim_time": float(env.world.time),
+                    "wall_time": time.perf_counter() - wall0,
+                    "steps": steps,
+                    "phases": {
+                        p.value: [
+                            stats[p].attempts - before[p][0],
+                            stats[p].successes - before[p][1],
+                        ]
+                        for p in (Phase.GRASP, Phase.TRANSPORT, Phase.DELIVERY)
+                    },
+                    # where the object lies against the release point the supervisor chose
+                    "placement_error": float(
+                        np.linalg.norm(truth.position[:2] - env.supervisor._last_place[:2, 3])
+                    )
+                    if truth.bin == bin_spec.name
+                    else None,
+                    "peak_force_ratio": float(truth.peak_force / crush),
+                    "damaged": bool(truth.damaged),
+                    "dropped": bool(truth.dropped),
+                    "safety_violations": int(env.supervisor.safety.report.total),
+                    "error": info.get("error"),
+                }
+            )
+            print(
+                f"  {method:10s} {name:12s} {obj:15s} seed {seed}: "
+                f"{'ok ' if info['is_success'] else 'FAIL'} {env.world.time:5.1f} s sim, "
+                f"{records[-1]['wall_time']:5.1f} s wall",
+                flush=True,
+            )
+    finally:
+        env.close()
+    return records
+
+
+def summarise(records: list[dict[str, Any]]) -> dict[str, Any]:
+    """Aggregate episode records of one method and disturbance."""
+    n = len(records)
+    k = sum(r["success"] for r in records)
+    lo, hi = wilson(k, n)
+    phases = {}
+    for p in ("grasp", "transport", "delivery"):
+        att = sum(r["phases"][p][0] for r in records)
+        suc = sum(r["phases"][p][1] for r in records)
+        phases[p] = suc / att if att else math.nan
+    ok = [r for r in records if r["success"]]
+    placement = [r["placement_error"] for r in records if r["placement_error"] is not None]
+    return {
+        "episodes": n,
+        "success_rate": k / n if n else math.nan,
+        "ci95": [lo, hi],
+        "phases": phases,
+        "time_per_delivery_s": float(np.mean([r["sim_time"] for r in ok])) if ok else math.nan,
+        "placement_error_m": float(np.mean(placement)) if placement else math.nan,
+        "peak_force_over_crush": max((r["peak_force_ratio"] for r in records), default=math.nan),
+        "damaged": sum(r["damaged"] for r in records),
+        "dropped": sum(r["dropped"] for r in records),
+        "safety_violations": sum(r["safety_violations"] for r in records),
+        "steps_per_s": sum(r["steps"] for r in records)
+        / max(sum(r["wall_time"] for r in records), 1e-9),
+    }
+
+
+def table(results: dict[str, dict[str, Any]]) -> str:
+    """A markdown table of the summaries, one row per method and disturbance."""
+    head = (
+        "| disturbance | method | success | 95 % CI | grasp | transport | delivery "
+        "| time/delivery [s] | placement [mm] | peak F/crush | damaged | dropped | violations |"
+    )
+    lines = [head, "|" + "---|" * 13]
+    for name, methods in results.items():
+        for method, s in methods.items():
+            ph = s["phases"]
+            lines.append(
+                f"| {name} | {method} | {s['success_rate']:.2f} | "
+                f"[{s['ci95'][0]:.2f}, {s['ci95'][1]:.2f}] | {ph['grasp']:.2f} | "
+                f"{ph['transport']:.2f} | {ph['delivery']:.2f} | "
+                f"{s['time_per_delivery_s']:.1f} | {1e3 * s['placement_error_m']:.0f} | "
+                f"{s['peak_force_over_crush']:.2f} | {s['damaged']} | {s['dropped']} | "
+                f"{s['safety_violations']} |"
+            )
+    return "\n".join(lines)
+
+
+def curves(run_dir: Path, out: Path) -> dict[str, Any]:
+    """Training curves of a run from its TensorBoard logs: ``curves.json`` and ``curves.png``."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+    from tensorboard.backend.event_processing.event_accumulator import EventAccumulator
+
+    series: dict[str, list[list[float]]] = {}
+    for f in sorted(run_dir.glob("tb/*/events.out.tfevents.*")):
+        ea = EventAccumulator(str(f))
+        ea.Reload()
+        for tag in ea.Tags()["scalars"]:
+            series.setdefault(tag, []).extend([[e.step, e.value] for e in ea.Scalars(tag)])
+    for v in series.values():
+        v.sort()
+    wanted = [
+        ("rollout/ep_rew_mean", "episode reward (moving mean of 100)"),
+        ("rollout/success_rate", "success rate (moving mean of 100)"),
+        ("eval/mean_reward", "evaluation reward"),
+        ("train/actor_loss", "actor loss"),
+        ("train/critic_loss", "critic loss"),
+        ("train/ent_coef", "entropy coefficient"),
+    ]
+    fig, axes = plt.subplots(2, 3, figsize=(13, 7))
+    for ax, (tag, title) in zip(axes.flat, wanted, strict=True):
+        data = np.asarray(series.get(tag, []))
+        if len(data):
+            ax.plot(data[:, 0], data[:, 1])
+        ax.set_title(title)
+        ax.set_xlabel("environment steps")
+    fig.tight_layout()
+    out.mkdir(parents=True, exist_ok=True)
+    fig.savefig(out / "curves.png", dpi=90)
+    (out / "curves.json").write_text(json.dumps(series))
+    return series
+
+
+def main(argv: list[str] | None = None) -> dict[str, Any]:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--quick", action="store_true", help="1 seed, 3 disturbances")
+    parser.add_argument("--seeds", type=int, default=5, help="held-out seeds per object")
+    parser.add_argument("--disturbances", default=",".join(DISTURBANCE_NAMES))
+    parser.add_argument("--objects", default=",".join(TRAINING_OBJECTS))
+    parser.add_argument("--policy", default=None, help="residual policy file (default: shipped)")
+    parser.add_argument("--no-rl", action="store_true", help="MPC alone only")
+    parser.add_argument("--baseline", action="append", default=[], help="NAME=ZIP (SB3 model)")
+    parser.add_argument("--curves", default=None, help="a training run folder to plot")
+    parser.add_argument("--out", default="runs/bench_mpc_vs_rl")
+    args = parser.parse_args(argv)
+    names = args.disturbances.split(",")
+    seeds = args.seeds
+    if args.quick:
+        names, seeds = ["nominal", "heavy", "slippery"], 1
+    objects = args.objects.split(",")
+    episodes = [
+        (n, o, SEED_BASE + 100 * i + s)
+        for n in names
+        for i, o in enumerate(objects)
+        for s in range(seeds)
+    ]
+    config = EnvConfig(objects=tuple(objects), disturbances=tuple(names), episode_time=20.0)
+    methods: list[tuple[str, str | None]] = [("mpc", None)]
+    if not args.no_rl:
+        methods.append(("mpc+rl", args.policy))
+    for b in args.baseline:
+        name, _, path = b.partition("=")
+        methods.append((name, path))
+    records = {m: play(m, spec, config, episodes) for m, spec in methods}
+    results: dict[str, dict[str, Any]] = {}
+    for n in names:
+        results[n] = {
+            m: summarise([r for r in recs if r["disturbance"] == n]) for m, recs in records.items()
+        }
+    results["suite (all but nominal)"] = {
+        m: summarise([r for r in recs if r["disturbance"] != "nominal"])
+        for m, recs in records.items()
+    }
+    out = Path(args.out)
+    out.mkdir(parents=True, exist_ok=True)
+    payload = {"config": {"episodes": episodes, "methods": methods}, "results": results}
+    (out / "results.json").write_text(json.dumps(payload, indent=1))
+    (out / "episodes.json").write_text(json.dumps(records, indent=1))
+    md = table(results)
+    (out / "results.md").write_text(md + "\n")
+    if args.curves:
+        curves(Path(args.curves), out)
+    print(json.dumps(results, indent=1))
+    print(md)
+    return payload
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,857 @@
+"""Watchdogs: freshness and sanity checks on every sensor stream, the commands and the loop.
+
+:class:`Watchdog` sits between the supervisor and the robot (:class:`GuardedRobot`) and between
+the supervisor and perception (:class:`GuardedPerception`). What it checks, and what it does:
+
+========================  ===================================  =================================
+stream                    check (detection code)               response
+========================  ===================================  =================================
+camera frame              no data: black and no depth          ask for a fresh frame; then the
+                          (``W_FRAME_DROPPED``); time stamp    last good frame of that camera if
+                          not advancing, or the same pixels    younger than ``frame_max_age``;
+                          while the arm moved                  then a frame of the other camera;
+                          (``W_FRAME_FROZEN``); mean colour    else perception reports the scene
+                          near zero (``W_FRAME_BLACK``)        not perceivable (the supervisor
+                                                               re-perceives, then reports)
+depth image               isolated holes (NaN pixels with      each hole filled with the median
+                          ≥ 5 of 8 neighbours seen) on more    of its neighbours (a depth
+                          than ``hole_fraction`` of the frame  driver's hole filter); large
+                          (``W_DEPTH_HOLES``)                  unseen regions stay NaN
+joint encoders            non-finite (``W_JOINTS_NONFINITE``)  last good reading; persistent:
+                                                               safe stop
+wrist F/T, fingertips     non-finite, out of range, or the     the reading is marked invalid
+                          same value while the arm moves       (``ft_valid``/``fingers_valid``
+                          (``W_FT_*``, ``W_FINGERS_*``)        False): the supervisor skips
+                                                               weighing / trusts the width
+fingertips                no force while the hand squeezes     invalid for the rest of the
+                          something (width steady above 3 mm   episode: the width decides
+                          for ``squeeze_time``)
+                          (``W_FINGERS_IMPLAUSIBLE``)
+proximity                 non-finite (``W_PROXIMITY_*``)       marked invalid
+torque command            non-finite or beyond 2 τmax          the last good command for this
+                          (``W_COMMAND_INVALID``)              tick; persistent: safe stop
+joint tracking            reference − measured > limit for     safe stop
+                          ``tracking_time`` (``W_TRACKING``)
+actuator gains            the arm controller's fitted gain     the arm controller compensates
+                          (measured on commanded torque) off   the gain; below ``gain_stop``
+                          nominal by > ``gain_tolerance``      for ``gain_time``: safe stop
+                          (``W_ACTUATOR_GAIN``)                (``W_ACTUATOR_FAILED``)
+torque saturation         the command clipped to τmax for      safe stop
+                          ``saturation_time``
+                          (``W_TORQUE_SATURATED``)
+MPC                       holding after repeated failures for  safe stop
+                          ``mpc_hold_time`` (``W_MPC_HOLD``)
+IK                        a solver failure (any status but     retried ``ik_retries`` times from
+                          ``"unreachable"``: a failed QP, a    other seeds; then safe stop. An
+                          singular projector)                  ``"unreachable"`` verdict is
+                          (``W_IK_FAILED``)                    passed on (the object's reach)
+control-loop deadline     an MPC solve longer than the tick    counted (``deadline_misses``)
+                          (``W_DEADLINE``)
+========================  ===================================  =================================
+
+A safe stop (:class:`~adaptarm.errors.SafeStop`, then :meth:`Watchdog.safe_hold`) holds the arm
+at its measured position with zero velocity and leaves the hand as it is: a held object is
+never let go over the floor. Every detection is an event ``fault_detected`` with its code (once
+per onset), every return to health ``recovered``, every safe stop ``safe_stop``.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Callable
+from dataclasses import dataclass, field, replace
+from typing import Any
+
+import numpy as np
+import numpy.typing as npt
+
+from adaptarm.errors import ConfigError, NoSolutionFound, SafeStop, SimulationError
+from adaptarm.models.constants import CAMERAS
+
+FloatArray = npt.NDArray[np.float64]
+
+
+@dataclass(frozen=True, kw_only=True)
+class WatchdogConfig:
+    """Thresholds of the watchdogs.
+
+    Attributes:
+        black_level: Mean colour [0-255] below which a frame is black.
+        frame_max_age: Oldest last-good frame reused instead of a bad one [s].
+        frame_retries: Fresh frames asked for before falling back.
+        frozen_motion: Joint motion [rad] between two identical wrist frames that shows the
+            camera is frozen.
+        stuck_readings: Identical consecutive F/T or fingertip readings, while the joints move,
+            after which the sensor counts as stuck.
+        force_max: Largest plausible wrist force [N] (the sensor's range).
+        finger_force_max: Largest plausible fingertip force [N].
+        max_bad_commands: Consecutive invalid commands before a safe stop.
+        max_bad_joint_readings: Consecutive non-finite encoder readings before a safe stop.
+        tracking_error: Joint reference − measured [rad] that counts as not answering.
+        tracking_time: How long that error must last before a safe stop [s].
+        mpc_hold_time: How long the MPC may hold (after repeated solver failures) before a safe
+            stop [s].
+        hold_time: How long a safe stop holds the arm before the episode ends [s].
+        gain_tolerance: Deviation of an estimated actuator gain from 1 that is reported when it
+            lasts ``gain_time`` [-].
+        gain_stop: Estimated actuator gain below which a joint counts as failed [-] (the
+            compensation would need more than 1/gain_stop of the nominal torque).
+        gain_time: How long a gain must stay off by ``gain_tolerance`` before it is reported,
+            and below ``gain_stop`` before a safe stop [s].
+        saturation_time: How long the torque command may stay clipped to τmax before a safe
+            stop [s].
+        ik_retries: IK solves retried from other seeds after a solver failure, before a safe
+            stop.
+        hole_fraction: Share of a depth image's pixels that are isolated holes (NaN with at
+            least 5 of their 8 neighbours seen) above which the holes are filled [-], in (0, 1).
+        squeeze_time: How long the hand may squeeze an object (its width steady above 3 mm
+            while commanded narrower) with both fingertips reading under a tenth of the
+            commanded force before the fingertip sensors count as implausible [s].
+    """
+
+    black_level: float = 3.0
+    frame_max_age: float = 0.5  # [s]
+    frame_retries: int = 1
+    frozen_motion: float = 0.01  # [rad]
+    stuck_readings: int = 50
+    force_max: float = 300.0  # [N]
+    finger_force_max: float = 300.0  # [N]
+    max_bad_commands: int = 20
+    max_bad_joint_readings: int = 20
+    tracking_error: float = 0.15  # [rad]
+    tracking_time: float = 0.3  # [s]
+    mpc_hold_time: float = 1.0  # [s]
+    hold_time: float = 0.5  # [s]
+    gain_tolerance: float = 0.15
+    gain_stop: float = 0.5
+    gain_time: float = 0.1  # [s]
+    saturation_time: float = 0.25  # [s]
+    ik_retries: int = 2
+    squeeze_time: float = 0.2  # [s]
+    hole_fraction: float = 0.005
+
+    def __post_init__(self) -> None:
+        for name in (
+            "black_level",
+            "frame_max_age",
+            "frozen_motion",
+            "force_max",
+            "finger_force_max",
+            "tracking_error",
+            "tracking_time",
+            "mpc_hold_time",
+            "hold_time",
+            "gain_tolerance",
+            "gain_stop",
+            "gain_time",
+            "saturation_time",
+            "squeeze_time",
+            "hole_fraction",
+        ):
+            value = getattr(self, name)
+            if not (isinstance(value, int | float) and math.isfinite(value) and value > 0):
+                raise ConfigError("must be finite and > 0", field=name, value=value, allowed="> 0")
+        for name in (
+            "frame_retries",
+            "stuck_readings",
+            "max_bad_commands",
+            "max_bad_joint_readings",
+            "ik_retries",
+        ):
+            value = getattr(self, name)
+            if not (isinstance(value, int) and not isinstance(value, bool) and value >= 0):
+                raise ConfigError("an integer ≥ 0", field=name, value=value, allowed="≥ 0")
+
+
+#: A stream that fails again within this time [s] of recovering is the same fault still.
+_DEBOUNCE = 0.1
+
+
+@dataclass
+class _Stream:
+    """Health of one stream: the detection in force, and counts."""
+
+    code: str | None = None
+    detections: int = 0
+    last_value: Any = None
+    last_q: Any = None
+    same: int = 0
+    last_time: float = -math.inf  # [s] of the last recovery
+    last_code: str | None = None  # what it recovered from
+
+
+@dataclass
+class WatchdogCounters:
+    """What the watchdogs saw in one episode.
+
+    Attributes:
+        detections: Onsets per detection code.
+        recoveries: Returns to health (a fallback that worked, a stream healthy again).
+        bad_frames: Frames rejected.
+        frame_fallbacks: Bad frames replaced by a fresh or the last good frame.
+        commands_replaced: Invalid commands replaced by the last good one.
+        deadline_misses: MPC solves longer than the tick.
+        safe_stops: Safe stops.
+    """
+
+    detections: dict[str, int] = field(default_factory=dict)
+    recoveries: int = 0
+    bad_frames: int = 0
+    frame_fallbacks: int = 0
+    commands_replaced: int = 0
+    deadline_misses: int = 0
+    safe_stops: int = 0
+
+
+class Watchdog:
+    """Freshness and sanity checks of the robot's streams, with their fallbacks.
+
+    Args:
+        tau_max: The joints' torque limits (7) [N m].
+        config: Thresholds.
+        on_event: Called with every event dict.
+        clock: Returns the simulation time [s] (for event time stamps).
+    """
+
+    def __init__(
+        self,
+        tau_max: npt.ArrayLike,
+        config: WatchdogConfig | None = None,
+        on_event: Callable[[dict[str, Any]], None] | None = None,
+        clock: Callable[[], float] | None = None,
+    ) -> None:
+        self.config = config or WatchdogConfig()
+        self.tau_max = np.asarray(tau_max, dtype=np.float64)
+        self.on_event = on_event
+        self.clock = clock or (lambda: 0.0)
+        self.arm: Any = None
+        self.episode = 0
+        self.reset(0)
+
+    def reset(self, episode: int) -> None:
+        """Start an episode: every stream healthy, nothing remembered."""
+        self.episode = episode
+        self.counters = WatchdogCounters()
+        self._streams: dict[str, _Stream] = {}
+        self._good_frames: dict[str, Any] = {}
+        self._bad: dict[int, tuple[Any, str]] = {}
+        self._last_tau: FloatArray = np.zeros(7)
+        self._bad_commands = 0
+        self._bad_joints = 0
+        self._last_s: Any = None
+        self._tracking_since: float | None = None
+        self._hold_since: float | None = None
+        self._ticks_seen = 0
+        self._weak_since: float | None = None
+        self._gain_off_since: float | None = None
+        self._saturated_since: float | None = None
+        #: The last hand command sent (the fingertip plausibility check reads it).
+        self.gripper: Any = None
+        self._squeeze: tuple[float, float] | None = None  # (since [s], width [m])
+        self._fingers_distrusted = False
+
+    def bind(self, arm: Any) -> None:
+        """Watch this :class:`~adaptarm.controller.arm.ArmController` (tracking, MPC, deadline)."""
+        self.arm = arm
+
+    # ------------------------------------------------------------------ events
+    def _emit(self, event: str, **fields: Any) -> None:
+        if self.on_event is not None:
+            self.on_event(
+                {"t": round(self.clock(), 4), "episode": self.episode, "event": event, **fields}
+            )
+
+    def _flag(self, stream: str, code: str | None, **detail: Any) -> None:
+        """Set a stream's health; an onset or a recovery is an event."""
+        st = self._streams.setdefault(stream, _Stream())
+        if code == st.code:
+            return
+        now = self.clock()
+        if code is not None and now - st.last_time < _DEBOUNCE and st.last_code == code:
+            st.code = code  # the same fault flickering (a dropout): one onset, not many
+            return
+        if code is None:
+            st.last_time, st.last_code = now, st.code
+        if code is not None:
+            st.detections += 1
+            self.counters.detections[code] = self.counters.detections.get(code, 0) + 1
+            self._emit("fault_detected", code=code, stream=stream, **detail)
+        else:
+            self.counters.recoveries += 1
+            self._emit("recovered", code=st.code, stream=stream)
+        st.code = code
+
+    def _stop(self, code: str, message: str) -> SafeStop:
+        return SafeStop(code, message, time=self.clock())
+
+    # ------------------------------------------------------------------ sensors
+    def check_sensors(self, s: Any) -> Any:
+        """The readings with every implausible value marked invalid (or replaced).
+
+        Raises:
+            SafeStop: The encoders gave no finite reading ``max_bad_joint_readings`` times in a
+                row.
+        """
+        cfg = self.config
+        changes: dict[str, Any] = {}
+        if not (np.all(np.isfinite(s.q)) and np.all(np.isfinite(s.v))):
+            self._bad_joints += 1
+            self._flag("joints", "W_JOINTS_NONFINITE")
+            if self._last_s is None or self._bad_joints > cfg.max_bad_joint_readings:
+                raise self._stop("W_JOINTS_NONFINITE", "joint encoders give no finite reading")
+            changes["q"], changes["v"] = self._last_s.q, self._last_s.v
+        else:
+            self._bad_joints = 0
+            self._flag("joints", None)
+        fresh = self._last_s is None or s.time > self._last_s.time
+        q_moved = self._last_s is not None and bool(np.any(s.q != self._last_s.q))
+        if s.ft_valid:
+            code = self._check_values(
+                "ft",
+                np.concatenate([s.wrist_force, s.wrist_torque]),
+                cfg.force_max,
+                fresh,
+                q_moved,
+            )
+            if code is not None:
+                changes["ft_valid"] = False
+                changes["wrist_force"] = np.full(3, np.nan)
+                changes["wrist_torque"] = np.full(3, np.nan)
+        if s.fingers_valid:
+            code = "W_FINGERS_IMPLAUSIBLE" if self._fingers_distrusted else None
+            if code is None:
+                code = self._check_values(
+                    "fingers", s.finger_forces, cfg.finger_force_max, fresh, q_moved, low=0.0
+                )
+            if code is None and self._fingers_implausible(s):
+                code = "W_FINGERS_IMPLAUSIBLE"
+                self._fingers_distrusted = True
+                self._flag(
+                    "fingers",
+                    code,
+                    width=s.gripper_width,
+                    finger_forces=s.finger_forces.tolist(),
+                    commanded_force=self.gripper.force,
+                )
+            if code is not None:
+                changes["fingers_valid"] = False
+                changes["finger_forces"] = np.full(2, np.nan)
+        if s.proximity_valid:
+            ok = math.isfinite(s.proximity) and s.proximity >= 0.0
+            self._flag("proximity", None if ok else "W_PROXIMITY_NONFINITE")
+            if not ok:
+                changes["proximity_valid"] = False
+                changes["proximity"] = math.nan
+        out = replace(s, **changes) if changes else s
+        if "q" not in changes:
+            self._last_s = out
+        return out
+
+    def _fingers_implausible(self, s: Any) -> bool:
+        """Whether the fingertips read no force although the hand is squeezing something.
+
+        The hand's firmware presses each finger with the commanded force once the fingers meet
+        an object narrower than the commanded width, so a steady width above 3 mm while the
+        command is narrower means contact; fingertips that then read under a tenth of the
+        commanded force are wrong (stuck at zero, or disconnected).
+        """
+        cmd = self.gripper
+        width = float(s.gripper_width)
+        squeezing = (
+            cmd is not None
+            and cmd.force >= 1.0
+            and width > 0.003
+            and cmd.width < width - 0.005
+            and float(np.max(s.finger_forces)) < 0.1 * cmd.force
+        )
+        if not squeezing:
+            self._squeeze = None
+            return False
+        if self._squeeze is None or abs(width - self._squeeze[1]) > 0.002:
+            self._squeeze = (float(s.time), width)  # still closing: not in contact yet
+            return False
+        return float(s.time) - self._squeeze[0] >= self.config.squeeze_time
+
+    def _check_values(
+        self,
+        stream: str,
+        x: FloatArray,
+        hi: float,
+        fresh: bool,
+        q_moved: bool,
+        low: float | None = None,
+    ) -> str | None:
+        st = self._streams.setdefault(stream, _Stream())
+        prefix = "W_" + stream.upper()
+        code: str | None = None
+        if not np.all(np.isfinite(x)):
+            code = prefix + "_NONFINITE"
+        elif np.any(np.abs(x) > hi) or (low is not None and np.any(x < low)):
+            code = prefix + "_RANGE"
+        elif fresh:
+            same = st.last_value is not None and np.array_equal(x, st.last_value)
+            if same and q_moved and bool(np.any(x != 0.0)):  # no contact reads 0: not stuck
+                st.same += 1
+            elif st.last_value is None or not np.array_equal(x, st.last_value):
+                st.same = 0
+            st.last_value = x.copy()
+            if st.same >= self.config.stuck_readings:
+                code = prefix + "_STUCK"
+        elif st.same >= self.config.stuck_readings:
+            code = prefix + "_STUCK"
+        if code is not None and code != prefix + "_STUCK":
+            st.same = 0
+        self._flag(stream, code)
+        return code
+
+    # ------------------------------------------------------------------ frames
+    def frame_problem(self, camera: str, frame: Any, q: FloatArray) -> str | None:
+        """Why a frame cannot be used (a detection code), or None."""
+        rgb = frame.rgb
+        mean = float(rgb.mean()) if rgb.size else 0.0
+        depth_seen = bool(np.any(np.isfinite(frame.depth)))
+        if mean < self.config.black_level and not depth_seen:
+            return "W_FRAME_DROPPED"
+        good = self._good_frames.get(camera)
+        if good is not None:
+            last, q_last = good
+            if frame.time <= last.time and self.clock() > last.time:
+                return "W_FRAME_FROZEN"
+            moved = float(np.max(np.abs(np.asarray(q) - q_last)))
+            moving = camera == "wrist" and moved > self.config.frozen_motion
+            if moving and np.array_equal(rgb, last.rgb):
+                return "W_FRAME_FROZEN"
+        if mean < self.config.black_level:
+            return "W_FRAME_BLACK"
+        return None
+
+    def guard_frame(
+        self,
+        camera: str,
+        render: Callable[[], Any],
+        q: FloatArray,
+        other: tuple[str, Callable[[], Any]] | None = None,
+    ) -> Any:
+        """A usable frame of ``camera``: fresh, or a fallback; a bad one is remembered as bad.
+
+        The fallbacks, in order: a fresh frame (``frame_retries``), the last good frame of
+        ``camera`` if younger than ``frame_max_age``, a good frame of the other camera (the
+        frame carries its own camera model, so perception reads it in that camera's geometry).
+
+        Args:
+            camera: Camera name.
+            render: Takes a frame.
+            q: Measured joint positions now [rad] (a wrist frame must change when they do).
+            other: The other camera's name and its render, or None (no such fallback).
+
+        Returns:
+            A frame; :meth:`is_bad` tells whether perception may use it.
+        """
+        frame = render()
+        problem = self.frame_problem(camera, frame, q)
+        stream = "camera_" + camera
+        if problem is None:
+            self._flag(stream, None)
+            frame = self._fill_depth_holes(camera, frame)
+            self._good_frames[camera] = (frame, np.asarray(q).copy())
+            return frame
+        self.counters.bad_frames += 1
+        self._flag(stream, problem)
+        for _ in range(self.config.frame_retries):
+            again = render()
+            if self.frame_problem(camera, again, q) is None:
+                again = self._fill_depth_holes(camera, again)
+                self.counters.frame_fallbacks += 1
+                self.counters.recoveries += 1
+                self._emit("recovered", code=problem, stream=stream, fallback="fresh_frame")
+                self._good_frames[camera] = (again, np.asarray(q).copy())
+                return again
+        good = self._good_frames.get(camera)
+        if good is not None and self.clock() - good[0].time <= self.config.frame_max_age:
+            self.counters.frame_fallbacks += 1
+            self.counters.recoveries += 1
+            self._emit(
+                "recovered",
+                code=problem,
+                stream=stream,
+                fallback="last_good_frame",
+                age=self.clock() - good[0].time,
+            )
+            return good[0]
+        if other is not None:
+            name, render_other = other
+            frame_other = render_other()
+            if self.frame_problem(name, frame_other, q) is None:
+                frame_other = self._fill_depth_holes(name, frame_other)
+                self.counters.frame_fallbacks += 1
+                self.counters.recoveries += 1
+                self._emit("recovered", code=problem, stream=stream, fallback=f"camera {name}")
+                self._good_frames[name] = (frame_other, np.asarray(q).copy())
+                return frame_other
+        if len(self._bad) > 8:
+            self._bad.clear()
+        self._bad[id(frame)] = (frame, problem)
+        return frame
+
+    def _fill_depth_holes(self, camera: str, frame: Any) -> Any:
+        """The frame with its isolated depth holes filled, if it has many; else as it is.
+
+        A hole is a NaN pixel with at least 5 of its 8 neighbours seen; it gets their median.
+        Regions where nothing was seen (beyond range) are wider than that and stay NaN, so a
+        frame without holes is handed on unchanged (bit for bit).
+        """
+        depth = frame.depth
+        if depth.ndim != 2 or depth.size == 0:
+            return frame
+        holes = np.isnan(depth)
+        if not np.any(holes):
+            self._flag("depth_" + camera, None)
+            return frame
+        padded = np.pad(depth, 1, constant_values=np.nan)
+        h, w = depth.shape
+        rows, cols = np.nonzero(holes)
+        neighbours = np.stack(
+            [
+                padded[rows + 1 + dr, cols + 1 + dc]
+                for dr in (-1, 0, 1)
+                for dc in (-1, 0, 1)
+                if dr or dc
+            ],
+            axis=1,
+        )
+        seen = np.isfinite(neighbours).sum(axis=1)
+        isolated = seen >= 5
+        fraction = float(isolated.sum()) / (h * w)
+        if fraction <= self.config.hole_fraction:
+            self._flag("depth_" + camera, None)
+            return frame
+        self._flag("depth_" + camera, "W_DEPTH_HOLES", fraction=round(fraction, 4))
+        filled = depth.copy()
+        filled[rows[isolated], cols[isolated]] = np.nanmedian(neighbours[isolated], axis=1)
+        return replace(frame, depth=filled)
+
+    def is_bad(self, frame: Any) -> str | None:
+        """The detection code of a frame handed on as unusable, or None."""
+        entry = self._bad.get(id(frame))
+        return entry[1] if entry is not None and entry[0] is frame else None
+
+    # ------------------------------------------------------------------ commands and loop
+    def check_command(self, tau: npt.ArrayLike) -> FloatArray:
+        """The command to send: ``tau``, or the last good one if ``tau`` is implausible.
+
+        Raises:
+            SafeStop: ``max_bad_commands`` invalid commands in a row.
+        """
+        tau = np.asarray(tau, dtype=np.float64)
+        ok = tau.shape == (7,) and bool(np.all(np.isfinite(tau)))
+        ok = ok and bool(np.all(np.abs(tau) <= 2.0 * self.tau_max))
+        if ok:
+            self._bad_commands = 0
+            self._flag("command", None)
+            self._last_tau = tau
+            return tau
+        self._bad_commands += 1
+        self.counters.commands_replaced += 1
+        self._flag("command", "W_COMMAND_INVALID", value=str(tau.tolist()))
+        if self._bad_commands > self.config.max_bad_commands:
+            raise self._stop(
+                "W_COMMAND_INVALID",
+                f"{self._bad_commands} invalid torque commands in a row (last {tau.tolist()})",
+            )
+        return self._last_tau
+
+    def check_loop(self, s: Any) -> None:
+        """Tracking, MPC health and the deadline, after a physics step.
+
+        Raises:
+            SafeStop: A joint does not follow its reference, or the MPC keeps holding.
+        """
+        arm, cfg, t = self.arm, self.config, float(s.time)
+        if arm is None:
+            return
+        ref = arm.reference
+        if ref is not None:
+            error = float(np.max(np.abs(np.asarray(ref[0]) - s.q)))
+            if error > cfg.tracking_error:
+                if self._tracking_since is None:
+                    self._tracking_since = t
+                    self._flag("tracking", "W_TRACKING", error=error)
+                if t - self._tracking_since >= cfg.tracking_time:
+                    joint = int(np.argmax(np.abs(np.asarray(ref[0]) - s.q)))
+                    raise self._stop(
+                        "W_TRACKING",
+                        f"joint {joint + 1} is {error:.3f} rad from its reference for "
+                        f"{t - self._tracking_since:.2f} s: it does not answer",
+                    )
+            elif self._tracking_since is not None:
+                self._tracking_since = None
+                self._flag("tracking", None)
+        self._check_actuators(arm, t)
+        counters = arm.counters
+        if counters.ticks != self._ticks_seen:
+            self._ticks_seen = counters.ticks
+            result = arm.last_result
+            status = getattr(getattr(result, "status", None), "value", "ok")
+            if result is not None and result.solve_time > arm.mpc.config.tick:
+                self.counters.deadline_misses += 1
+            if status == "hold" and arm.mode == "tcp":
+                if self._hold_since is None:
+                    self._hold_since = t
+                    self._flag("mpc", "W_MPC_HOLD")
+                if t - self._hold_since >= cfg.mpc_hold_time:
+                    raise self._stop(
+                        "W_MPC_HOLD",
+                        f"the MPC has held the arm for {t - self._hold_since:.2f} s after "
+                        "repeated solver failures",
+                    )
+            elif status == "ok" and self._hold_since is not None:
+                self._hold_since = None
+                self._flag("mpc", None)
+
+    def _check_actuators(self, arm: Any, t: float) -> None:
+        """Actuator gains (the arm controller's estimate) and torque saturation.
+
+        Raises:
+            SafeStop: A joint's gain stays below ``gain_stop`` for ``gain_time``, or the command
+                stays clipped to τmax for ``saturation_time``.
+        """
+        cfg = self.config
+        gains = getattr(arm, "gains", None)
+        if gains is not None:
+            gains = np.asarray(gains, dtype=np.float64)
+            off = bool(np.any(np.abs(gains - 1.0) > cfg.gain_tolerance))
+            # Off for gain_time first: a delayed torque reading skews the fit for a moment.
+            if not off:
+                self._gain_off_since = None
+            elif self._gain_off_since is None:
+                self._gain_off_since = t
+            since = self._gain_off_since
+            off = since is not None and t - since >= cfg.gain_time
+            code = "W_ACTUATOR_GAIN" if off else None
+            if code != self._streams.get("actuators", _Stream()).code:
+                self._flag("actuators", code, gains=[round(float(g), 3) for g in gains])
+            if float(np.min(gains)) < cfg.gain_stop:
+                if self._weak_since is None:
+                    self._weak_since = t
+                    self._flag(
+                        "drive", "W_ACTUATOR_FAILED", gains=[round(float(g), 3) for g in gains]
+                    )
+                if t - self._weak_since >= cfg.gain_time:
+                    joint = int(np.argmin(gains))
+                    raise self._stop(
+                        "W_ACTUATOR_FAILED",
+                        f"joint {joint + 1} applies {gains[joint]:.2f} × its commanded torque "
+                        f"(below {cfg.gain_stop}) for {t - self._weak_since:.2f} s: its drive "
+                        "has failed",
+                    )
+            elif self._weak_since is not None:
+                self._weak_since = None
+                self._flag("drive", None)
+        if getattr(arm, "saturated", False):
+            if self._saturated_since is None:
+                self._saturated_since = t
+                self._flag("torque", "W_TORQUE_SATURATED")
+            if t - self._saturated_since >= cfg.saturation_time:
+                raise self._stop(
+                    "W_TORQUE_SATURATED",
+                    f"the torque command has been at τmax for {t - self._saturated_since:.2f} s",
+                )
+        elif self._saturated_since is not None:
+            self._saturated_since = None
+            self._flag("torque", None)
+
+    # ------------------------------------------------------------------ safe stop
+    def safe_hold(self, robot: Any, arm: Any, stop: SafeStop | SimulationError) -> dict[str, Any]:
+        """Hold the arm still at its measured position for ``hold_time``; report the stop.
+
+        The hand keeps its last command (a held object stays held). Runs on the robot below
+        the command faults; a second failure while holding ends the hold at once.
+
+        Args:
+            robot: The guarded robot (:class:`GuardedRobot`).
+            arm: The arm controller.
+            stop: Why the episode stopped.
+
+        Returns:
+            The ``safe_stop`` event's fields.
+        """
+        self.counters.safe_stops += 1
+        code = getattr(stop, "code", None) or f"W_SIM_{getattr(stop, 'reason', '') or 'error'}"
+        held = math.nan
+        try:
+            s = robot.sensors()
+            arm.reset(s.time, s.q, np.zeros(7), keep_adaptation=True)
+            end = s.time + self.config.hold_time
+            while s.time < end:
+                tau = arm.step(s.time, s.q, s.v, s.gripper_width, tau_measured=s.tau)
+                robot.raw_step(tau)
+                s = robot.sensors()
+            held = float(np.max(np.abs(s.v)))
+            outcome = "held"
+        except (SafeStop, SimulationError) as err:
+            outcome = f"hold ended: {err}"
+        fields = {
+            "code": code,
+            "reason": str(stop),
+            "outcome": outcome,
+            "joint_speed_after": held,
+        }
+        self._emit("safe_stop", **fields)
+        return fields
+
+
+class GuardedRobot:
+    """The robot as the supervisor sees it: every stream through the watchdog.
+
+    Proxies every attribute of the robot it wraps; overrides :meth:`sensors`, :meth:`render`
+    and :meth:`step`.
+
+    Args:
+        robot: The robot (the world, or the world with sensor faults).
+        watchdog: The checks.
+    """
+
+    def __init__(self, robot: Any, watchdog: Watchdog) -> None:
+        self.robot = robot
+        self.watchdog = watchdog
+
+    def __getattr__(self, name: str) -> Any:
+        return getattr(self.robot, name)
+
+    def sensors(self) -> Any:
+        """Checked sensor readings."""
+        return self.watchdog.check_sensors(self.robot.sensors())
+
+    def render(self, camera: str, width: int = 640, height: int = 480) -> Any:
+        """A checked frame (or a fallback)."""
+        q = self.robot.sensors().q
+        others = [c for c in CAMERAS if c != camera]
+        other = None
+        if len(others) == 1 and camera in CAMERAS:
+            name = others[0]
+            other = (name, lambda: self.robot.render(name, width, height))
+        return self.watchdog.guard_frame(
+            camera, lambda: self.robot.render(camera, width, height), q, other
+        )
+
+    def step(self, tau: npt.ArrayLike, gripper: Any = None, n: int = 1) -> None:
+        """Send a checked command; then check the loop."""
+        if gripper is not None:
+            self.watchdog.gripper = gripper
+        self.robot.step(self.watchdog.check_command(tau), gripper, n)
+        self.watchdog.check_loop(self.robot.sensors())
+
+    def raw_step(self, tau: npt.ArrayLike) -> None:
+        """One physics step with the hand's last command (the safe hold's own loop)."""
+        self.robot.step(self.watchdog.check_command(tau), None, 1)
+
+
+@dataclass(frozen=True)
+class FailedScene:
+    """A perception result for a frame the watchdog rejected."""
+
+    ok: bool = False
+    reason: str = ""
+    objects: list[Any] = field(default_factory=list)
+
+
+@dataclass(frozen=True)
+class FailedVerdict:
+    """A verification answer for a frame the watchdog rejected."""
+
+    ok: bool = False
+    reason: str = ""
+
+
+class GuardedPerception:
+    """Perception that refuses frames the watchdog rejected (the scene is not perceivable).
+
+    Args:
+        perception: The perception facade.
+        watchdog: The checks.
+    """
+
+    def __init__(self, perception: Any, watchdog: Watchdog) -> None:
+        self.perception = perception
+        self.watchdog = watchdog
+
+    def __getattr__(self, name: str) -> Any:
+        return getattr(self.perception, name)
+
+    def perceive(self, frame: Any, q: FloatArray, gripper_width: float = 0.08) -> Any:
+        """Perceive, unless the frame is bad."""
+        code = self.watchdog.is_bad(frame)
+        if code is not None:
+            return FailedScene(reason=f"camera fault ({code}): no usable frame")
+        return self.perception.perceive(frame, q, gripper_width)
+
+    def verify(self, frame: Any, estimate: Any, bin_spec: Any, q: FloatArray) -> Any:
+        """Verify, unless the frame is bad."""
+        code = self.watchdog.is_bad(frame)
+        if code is not None:
+            return FailedVerdict(reason=f"camera fault ({code}): cannot verify")
+        return self.perception.verify(frame, estimate, bin_spec, q)
+
+    def reset(self) -> None:
+        """Forget tracks."""
+        self.perception.reset()
+
+
+#: The status of :class:`~adaptarm.controller.ik.IkSolver`'s own verdict that a pose cannot be
+#: reached (every other status is a solver failure).
+IK_UNREACHABLE = "unreachable"
+
+
+class GuardedIk:
+    """The IK solver as the supervisor sees it: solver failures retried, then a safe stop.
+
+    A solver that fails (a QP proxsuite did not solve, a singular projector, an injected fault)
+    says nothing about the object, so its failure must not become an ``out_of_reach`` report.
+    The solve is retried from the solver's own seeds and from ``q0`` again
+    (``ik_retries`` in all); a retry that reaches the solver's verdict ``"unreachable"``
+    passes that on, one that converges is used (a ``recovered`` event), and when every retry
+    fails the episode ends in a safe stop ``W_IK_FAILED``.
+
+    Args:
+        ik: The :class:`~adaptarm.controller.ik.IkSolver` (with any injected fault installed).
+        watchdog: Events, counters and the retry count.
+    """
+
+    def __init__(self, ik: Any, watchdog: Watchdog) -> None:
+        self.ik = ik
+        self.watchdog = watchdog
+
+    def __getattr__(self, name: str) -> Any:
+        return getattr(self.ik, name)
+
+    def solve(self, T_target: Any, q0: Any = None, max_iters: int | None = None) -> Any:
+        """Solve as :meth:`IkSolver.solve <adaptarm.controller.ik.IkSolver.solve>` does.
+
+        Raises:
+            NoSolutionFound: The pose is unreachable (status ``"unreachable"``).
+            SafeStop: The solver failed on the first try and on every retry (``W_IK_FAILED``).
+        """
+        wd = self.watchdog
+        try:
+            return self.ik.solve(T_target, q0, max_iters)
+        except NoSolutionFound as err:
+            if err.status == IK_UNREACHABLE:
+                raise
+            first = err
+        wd._flag("ik", "W_IK_FAILED", status=first.status, message=str(first))
+        seeds = [None, q0]
+        for k in range(wd.config.ik_retries):
+            try:
+                result = self.ik.solve(T_target, seeds[k % len(seeds)], max_iters)
+            except NoSolutionFound as err:
+                if err.status == IK_UNREACHABLE:
+                    wd._flag("ik", None)
+                    raise
+                continue
+            wd._flag("ik", None)  # the solver answered again: a recovery
+            return result
+        raise wd._stop(
+            "W_IK_FAILED",
+            f"the IK solver failed on {1 + wd.config.ik_retries} tries "
+            f"(status {first.status!r}: {first}); no motion can be planned",
+        )

@@ -1,0 +1,399 @@
+"""Fault injection, watchdogs and safe stops: a fast subset of ``benchmarks/faults.py``.
+
+Each episode case runs one episode of the one-object scenario ``tests/scenarios/tiny.toml``
+with one fault and the ground-truth perception (tests/oracle.py), and checks the outcome the
+fault table in docs/faults.md promises: no crash, no safety violation, no crushed object; a
+recoverable fault still sorts the object; an impossible one ends in a safe stop or a report;
+every injection and detection is an event with a code, counted in metrics.json. The cases
+marked ``expensive`` are the rest of the suite's faults (``pytest -m expensive``).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+import math
+from pathlib import Path
+from types import SimpleNamespace
+
+import numpy as np
+import pytest
+from oracle import OraclePerception
+
+from adaptarm.api import run
+from adaptarm.benchmarks.faults import SUITE, evaluate, with_fault
+from adaptarm.controller.adaptation import ActuatorGainEstimator, GainAdaptationConfig
+from adaptarm.controller.arm import ArmController
+from adaptarm.controller.watchdog import GuardedIk, GuardedRobot, Watchdog
+from adaptarm.errors import ConfigError, NoSolutionFound, SafeStop
+from adaptarm.runlog import read_events
+from adaptarm.sim.faults import FaultInjector, FaultSpec, SensorFaults
+from adaptarm.sim.gripper import GripperCommand
+from adaptarm.sim.scenario import load_scenario
+from adaptarm.sim.world import World
+
+TINY = Path(__file__).parent / "scenarios" / "tiny.toml"
+
+#: (suite name, the detection codes of which one must appear, or None). The fast subset first.
+FAST = [
+    ("camera_black", ("W_FRAME_BLACK",)),
+    ("command_nan_short", ("W_COMMAND_INVALID",)),
+    ("joint_unresponsive", ("W_ACTUATOR_FAILED", "W_TRACKING")),
+    ("sim_divergence", None),
+    ("actuator_degraded", ("W_ACTUATOR_GAIN",)),
+    ("ik_failure", ("W_IK_FAILED",)),
+    ("mpc_failure_short", ("W_MPC_HOLD",)),
+]
+EXPENSIVE = [
+    ("camera_drop_single", ("W_FRAME_DROPPED",)),
+    ("camera_drop_wrist", ("W_FRAME_DROPPED",)),
+    ("ft_dropout", ("W_FT_NONFINITE",)),
+    ("command_delay_2", None),
+    ("fingertip_stuck", ("W_FINGERS_IMPLAUSIBLE",)),
+    ("object_push", None),
+    ("object_slip", None),
+]
+CASES = FAST + [pytest.param(*case, marks=pytest.mark.expensive) for case in EXPENSIVE]
+
+
+@pytest.fixture(scope="module")
+def episode(tmp_path_factory):
+    """One seeded episode per fault, played once per module: (outcome, events, metrics)."""
+    played: dict[str, tuple[dict, list[dict], dict]] = {}
+
+    def play(name: str) -> tuple[dict, list[dict], dict]:
+        if name not in played:
+            table, expectation = SUITE[name]
+            out = tmp_path_factory.mktemp(name)
+            result = run(
+                with_fault(load_scenario(TINY), table),
+                episodes=1,
+                seed=11,
+                out=out,
+                perception_factory=OraclePerception,
+            )
+            events = read_events(out / "events.jsonl")
+            metrics = json.loads((out / "metrics.json").read_text())
+            played[name] = (evaluate(result, expectation), events, metrics)
+        return played[name]
+
+    return play
+
+
+@pytest.mark.parametrize(("name", "codes"), CASES)
+def test_fault_outcome(episode, name, codes):
+    """The fault gets its promised outcome, and its events and counts are written.
+
+    Every fault: no crash, no safety violation, nothing crushed; ``recover`` faults deliver
+    the object, ``stop`` faults end in a safe stop or a report.
+    """
+    table, expectation = SUITE[name]
+    outcome, events, metrics = episode(name)
+    assert outcome["passed"], outcome
+    assert outcome["crashes"] == 0
+    assert outcome["safety_violations"] == 0 and outcome["damaged"] == 0, outcome
+    injected = [e for e in events if e["event"] == "fault_injected"]
+    assert [e["code"] for e in injected] == ["F_" + table["kind"].upper()]
+    assert metrics["faults_by_kind"] == {table["kind"]: 1}
+    if codes is not None:
+        found = {e["code"] for e in events if e["event"] == "fault_detected"}
+        assert found & set(codes), (found, codes)
+        assert sum(metrics["detections_by_code"].get(c, 0) for c in codes) >= 1
+    if expectation == "stop" and metrics["safe_stops"]:
+        stops = [e for e in events if e["event"] == "safe_stop"]
+        assert len(stops) == metrics["safe_stops"] == 1
+        assert stops[0]["code"].startswith("W_")
+
+
+def test_injected_ik_failure_is_a_safe_stop_not_out_of_reach(episode):
+    """An IK solver that keeps failing stops the episode safely (``W_IK_FAILED``).
+
+    The object is not reported: a solver failure is not a property of the object.
+    """
+    outcome, events, _ = episode("ik_failure")
+    assert outcome["safe_stops_by_code"] == {"W_IK_FAILED": 1}
+    assert not [e for e in events if e["event"] == "infeasible"]
+
+
+def test_actuator_degraded_is_compensated(episode):
+    """Under gain × 0.7 the object is delivered with no safety violation, gains reported."""
+    outcome, events, _ = episode("actuator_degraded")
+    assert outcome["success"] == 1.0 and outcome["safe_stops"] == 0, outcome
+    onset = next(e for e in events if e.get("code") == "W_ACTUATOR_GAIN")
+    assert min(onset["gains"]) < 1.0 - 0.15
+
+
+def test_safe_hold_stops_the_arm():
+    """A safe stop holds the arm: joint speeds after the hold are ≈ 0 (< 0.05 rad/s)."""
+    world = World(load_scenario(TINY), seed=0)
+    from adaptarm.controller.arm import ArmController
+    from adaptarm.controller.watchdog import GuardedRobot
+
+    arm = ArmController(world.timestep)
+    watchdog = Watchdog(world.limits.tau_max, clock=lambda: world.time)
+    robot = GuardedRobot(world, watchdog)
+    s = world.sensors()
+    arm.reset(s.time, s.q, s.v)
+    fields = watchdog.safe_hold(robot, arm, SafeStop("W_TEST", "test"))
+    assert fields["outcome"] == "held"
+    assert fields["joint_speed_after"] < 0.05
+    world.close()
+
+
+def test_watchdog_flags_nonfinite_and_stuck_readings():
+    """Non-finite, stuck and frozen streams are each detected by their own check.
+
+    NaN F/T is marked invalid at once; the same non-zero fingertip value while the joints move
+    is stuck after ``stuck_readings`` readings; a frame with an old time stamp is frozen.
+    """
+    world = World(load_scenario(TINY), seed=0)
+    injector = FaultInjector(
+        (FaultSpec(kind="ft_dropout"), FaultSpec(kind="fingertip_bias", magnitude=1.0))
+    )
+    faulty = SensorFaults(world, injector)
+    faulty.reset(seed=0)
+    watchdog = Watchdog(world.limits.tau_max, clock=lambda: world.time)
+    s = watchdog.check_sensors(faulty.sensors())
+    assert not s.ft_valid and np.all(np.isnan(s.wrist_force))
+    assert watchdog.counters.detections["W_FT_NONFINITE"] == 1
+    stuck = None
+    for _ in range(watchdog.config.stuck_readings + 2):
+        world.data.qpos[0] += 1e-4  # the joints move, the fingertip reading does not
+        world.data.time += world.timestep
+        stuck = watchdog.check_sensors(faulty.sensors())
+    assert stuck is not None and not stuck.fingers_valid
+    assert "W_FINGERS_STUCK" in watchdog.counters.detections
+    frame = world.render("overhead", 64, 48)
+    q = world.sensors().q
+    assert watchdog.frame_problem("overhead", frame, q) is None
+    watchdog.guard_frame("overhead", lambda: frame, q)
+    world.data.time += 0.1
+    assert watchdog.frame_problem("overhead", frame, q) == "W_FRAME_FROZEN"
+    world.close()
+
+
+def test_command_faults_never_reach_the_world():
+    """A NaN or huge command is replaced by the last good one; persistent ones stop safely."""
+    watchdog = Watchdog(np.full(7, 87.0))
+    good = np.ones(7)
+    assert np.array_equal(watchdog.check_command(good), good)
+    bad = good.copy()
+    bad[2] = math.nan
+    assert np.array_equal(watchdog.check_command(bad), good)
+    huge = good * 1e6
+    assert np.array_equal(watchdog.check_command(huge), good)
+    with pytest.raises(SafeStop, match="invalid torque commands"):
+        for _ in range(watchdog.config.max_bad_commands + 1):
+            watchdog.check_command(bad)
+
+
+def test_mpc_hold_pauses_the_move_and_recovers(episode):
+    """A 0.6 s MPC outage holds the arm, then the move goes on: delivered, no safe stop.
+
+    The paused straight-line reference (its ``t0`` shifted while held) keeps the arm from
+    rushing after a reference that ran on: no safety violation either.
+    """
+    outcome, events, _ = episode("mpc_failure_short")
+    assert outcome["success"] == 1.0 and outcome["safe_stops"] == 0, outcome
+    assert any(e["event"] == "recovered" and e.get("code") == "W_MPC_HOLD" for e in events)
+
+
+def test_gain_estimator_converges_and_compensates():
+    """The gain fit finds a weak drive and compensates it; a nominal drive stays exactly 1.
+
+    Measured = 0.7 × commanded: the fit reaches 0.7 (±1 %), and the compensated command makes
+    the joint apply the wanted torque. Measured = commanded keeps the gain exactly 1.
+    """
+    rng = np.random.default_rng(0)
+    est = ActuatorGainEstimator(0.001)
+    for _ in range(1000):
+        c = rng.uniform(-30.0, 30.0, 7)
+        est.update(c, 0.7 * c)
+    assert np.allclose(est.gain, 0.7, rtol=0.01)
+    tau = np.full(7, 10.0)
+    assert np.allclose(0.7 * est.compensate(tau), tau, rtol=0.01)
+    nominal = ActuatorGainEstimator(0.001)
+    for _ in range(100):
+        c = rng.uniform(-30.0, 30.0, 7)
+        nominal.update(c, c)
+    assert np.array_equal(nominal.gain, np.ones(7))
+    nominal.update(np.ones(7), np.full(7, np.nan))  # a dropout is not evidence
+    assert np.array_equal(nominal.gain, np.ones(7))
+
+
+def test_gain_adaptation_config_is_validated():
+    """Each setting outside its range is a ConfigError naming the field."""
+    with pytest.raises(ConfigError, match="gain_min"):
+        GainAdaptationConfig(gain_min=0.0)
+    with pytest.raises(ConfigError, match="time_constant"):
+        GainAdaptationConfig(time_constant=math.nan)
+    with pytest.raises(ConfigError, match="gain_max"):
+        GainAdaptationConfig(gain_max=0.5)
+
+
+def test_adaptation_holds_the_arm_with_weak_actuators():
+    """With the measured torques fed back, weak drives hold the pose 5× closer than without.
+
+    Gain × 0.7 on every joint, no MPC: the impedance alone holds the start configuration.
+    """
+    sag = {}
+    for adapt in (False, True):
+        world = World(load_scenario(TINY), seed=0)
+        faulty = SensorFaults(world, FaultInjector((FaultSpec(kind="actuator_degraded"),)))
+        faulty.reset(seed=0)
+        arm = ArmController(world.timestep)
+        s = faulty.sensors()
+        q0 = s.q.copy()
+        arm.reset(s.time, s.q, s.v)
+        for _ in range(800):
+            tau = arm.step(s.time, s.q, s.v, s.gripper_width, s.tau if adapt else None)
+            faulty.step(tau)
+            s = faulty.sensors()
+        sag[adapt] = float(np.max(np.abs(s.q - q0)))
+        world.close()
+    assert sag[True] < 0.2 * sag[False], sag
+
+
+def _arm_stub(**fields):
+    base = {"reference": None, "counters": SimpleNamespace(ticks=0), "saturated": False}
+    return SimpleNamespace(**{**base, **fields})
+
+
+def test_watchdog_stops_on_failed_drive_and_saturation():
+    """A failed drive and a saturated command stop safely; a weak drive is only reported.
+
+    A gain below ``gain_stop`` for ``gain_time`` is ``W_ACTUATOR_FAILED``; a command clipped
+    to τmax for ``saturation_time`` is ``W_TORQUE_SATURATED``; a gain off by more than
+    ``gain_tolerance`` is reported once (``W_ACTUATOR_GAIN``) without a stop.
+    """
+    clock = {"t": 0.0}
+    wd = Watchdog(np.full(7, 87.0), clock=lambda: clock["t"])
+    s = SimpleNamespace(time=0.0, q=np.zeros(7))
+    wd.bind(_arm_stub(gains=np.array([1.0, 0.7, 1, 1, 1, 1, 1])))
+    for k in range(300):
+        clock["t"] = s.time = 0.001 * k
+        wd.check_loop(s)
+    assert wd.counters.detections == {"W_ACTUATOR_GAIN": 1}
+    wd.bind(_arm_stub(gains=np.array([1.0, 0.3, 1, 1, 1, 1, 1])))
+    with pytest.raises(SafeStop, match="drive has failed") as stop:
+        for k in range(300, 600):
+            clock["t"] = s.time = 0.001 * k
+            wd.check_loop(s)
+    assert stop.value.code == "W_ACTUATOR_FAILED"
+    wd.reset(1)
+    wd.bind(_arm_stub(gains=np.ones(7), saturated=True))
+    with pytest.raises(SafeStop, match="τmax") as stop:
+        for k in range(1000):
+            clock["t"] = s.time = 0.001 * k
+            wd.check_loop(s)
+    assert stop.value.code == "W_TORQUE_SATURATED"
+    assert clock["t"] >= wd.config.saturation_time
+
+
+def test_guarded_ik_retries_then_stops():
+    """IK solver failures are retried, then stop safely; ``unreachable`` passes through.
+
+    A retry that converges is used; failures on every try are a ``W_IK_FAILED`` safe stop.
+    """
+    calls = []
+
+    class FlakyIk:
+        def __init__(self, statuses):
+            self.statuses = list(statuses)
+
+        def solve(self, T, q0=None, max_iters=None):
+            calls.append(q0)
+            status = self.statuses.pop(0) if self.statuses else "ok"
+            if status != "ok":
+                raise NoSolutionFound(f"no solution ({status})", status=status)
+            return "solution"
+
+    wd = Watchdog(np.full(7, 87.0))
+    assert GuardedIk(FlakyIk(["qp failed"]), wd).solve(np.eye(4), "q0") == "solution"
+    assert calls == ["q0", None]  # the retry starts from the solver's own seeds
+    assert wd.counters.detections == {"W_IK_FAILED": 1} and wd.counters.recoveries == 1
+    with pytest.raises(NoSolutionFound, match="unreachable"):
+        GuardedIk(FlakyIk(["unreachable"]), wd).solve(np.eye(4))
+    with pytest.raises(NoSolutionFound, match="unreachable"):
+        GuardedIk(FlakyIk(["qp failed", "unreachable"]), wd).solve(np.eye(4))
+    with pytest.raises(SafeStop, match="failed on 3 tries") as stop:
+        GuardedIk(FlakyIk(["injected"] * 3), wd).solve(np.eye(4))
+    assert stop.value.code == "W_IK_FAILED"
+
+
+def test_fingertips_reading_nothing_while_squeezing_are_distrusted():
+    """Fingertips that read nothing while the hand squeezes are distrusted for the episode.
+
+    The width stays at 5 cm while commanded 0 and both fingertips read 0 N: after
+    ``squeeze_time`` the stream is invalid, also once the hand opens; fingertips that read
+    the squeeze force stay valid.
+    """
+    world = World(load_scenario(TINY), seed=0)
+    base = world.sensors()
+    for forces, distrusted in ((np.zeros(2), True), (np.full(2, 9.5), False)):
+        clock = {"t": 0.0}
+        wd = Watchdog(world.limits.tau_max, clock=lambda c=clock: c["t"])
+        wd.gripper = GripperCommand(width=0.0, force=10.0, speed=0.1)
+        s = base
+        for k in range(400):
+            clock["t"] = 0.001 * k
+            reading = dataclasses.replace(
+                base, time=clock["t"], gripper_width=0.05, finger_forces=forces
+            )
+            s = wd.check_sensors(reading)
+        assert s.fingers_valid is not distrusted
+        assert ("W_FINGERS_IMPLAUSIBLE" in wd.counters.detections) is distrusted
+        if distrusted:
+            wd.gripper = GripperCommand()  # open: not squeezing any more, still distrusted
+            s = wd.check_sensors(dataclasses.replace(base, time=1.0, finger_forces=np.zeros(2)))
+            assert not s.fingers_valid
+    world.close()
+
+
+def test_a_bad_frame_falls_back_to_the_other_camera():
+    """A dropped wrist frame is replaced by an overhead frame when no younger one exists.
+
+    With no other camera the frame is handed on as bad.
+    """
+    world = World(load_scenario(TINY), seed=0)
+    q = world.sensors().q
+    good = world.render("overhead", 64, 48)
+    wrist = world.render("wrist", 64, 48)
+    dropped = dataclasses.replace(
+        wrist, rgb=np.zeros_like(wrist.rgb), depth=np.full_like(wrist.depth, np.nan)
+    )
+    wd = Watchdog(world.limits.tau_max, clock=lambda: world.time)
+    frame = wd.guard_frame("wrist", lambda: dropped, q, ("overhead", lambda: good))
+    assert frame is good and wd.is_bad(frame) is None
+    assert wd.counters.frame_fallbacks == 1
+    frame = wd.guard_frame("wrist", lambda: dropped, q)
+    assert wd.is_bad(frame) == "W_FRAME_DROPPED"
+    robot = GuardedRobot(world, wd)
+    assert robot.render("wrist", 64, 48).camera.name == "wrist"  # healthy: its own camera
+    world.close()
+
+
+def test_isolated_depth_holes_are_filled_and_clean_frames_untouched():
+    """Scattered depth holes are filled; a clean frame or a wide unseen region is untouched.
+
+    10 % random NaN pixels are filled from their neighbours (within 5 mm of the truth); a
+    frame without holes, or with one wide unseen region, is handed on unchanged.
+    """
+    world = World(load_scenario(TINY), seed=0)
+    q = world.sensors().q
+    clean = world.render("overhead", 160, 120)
+    wd = Watchdog(world.limits.tau_max, clock=lambda: world.time)
+    assert wd.guard_frame("overhead", lambda: clean, q) is clean
+    rng = np.random.default_rng(0)
+    holes = rng.random(clean.depth.shape) < 0.1
+    holed = dataclasses.replace(clean, depth=np.where(holes, np.nan, clean.depth))
+    filled = wd.guard_frame("overhead", lambda: holed, q).depth
+    assert np.mean(np.isnan(filled)) < 0.002
+    ok = np.isfinite(filled) & holes
+    assert np.median(np.abs(filled[ok] - clean.depth[ok])) < 0.005
+    assert "W_DEPTH_HOLES" in wd.counters.detections
+    region = clean.depth.copy()
+    region[20:60, 30:90] = np.nan  # nothing seen there: no hole to fill
+    unseen = dataclasses.replace(clean, depth=region)
+    assert wd.guard_frame("overhead", lambda: unseen, q) is unseen
+    world.close()

@@ -1,0 +1,137 @@
+"""Nothing lost: a run killed with SIGKILL leaves valid files and is resumed without repeats.
+
+The run is a subprocess on the one-object scenario ``tests/scenarios/tiny.toml`` with the
+ground-truth perception (tests/oracle.py), so that the test takes well under a minute.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import signal
+import subprocess
+import sys
+import textwrap
+import time
+from pathlib import Path
+
+import pytest
+from oracle import OraclePerception
+
+from adaptarm.api import run
+from adaptarm.cli import main
+from adaptarm.errors import ConfigError
+from adaptarm.runlog import read_events
+
+TESTS = Path(__file__).parent
+TINY = TESTS / "scenarios" / "tiny.toml"
+
+_CHILD = textwrap.dedent(
+    """
+    import sys
+    sys.path.insert(0, {tests!r})
+    import adaptarm
+    from oracle import OraclePerception
+    adaptarm.run({scenario!r}, episodes=3, seed=7, out={out!r},
+                 perception_factory=OraclePerception)
+    """
+)
+
+
+def _lines(path: Path) -> list[dict]:
+    """Every line of a JSON-lines file, each of which must be complete, valid JSON."""
+    text = path.read_text(encoding="utf-8")
+    assert text == "" or text.endswith("\n"), "torn last line"
+    return [json.loads(line) for line in text.splitlines()]
+
+
+@pytest.fixture(scope="module")
+def killed_run(tmp_path_factory):
+    """A 3-episode run killed with SIGKILL in the middle of its second episode."""
+    out = tmp_path_factory.mktemp("killed")
+    code = _CHILD.format(tests=str(TESTS), scenario=str(TINY), out=str(out))
+    proc = subprocess.Popen([sys.executable, "-c", code], stderr=subprocess.PIPE)
+    records = out / "episodes.jsonl"
+    deadline = time.monotonic() + 300
+    while time.monotonic() < deadline and proc.poll() is None:
+        if records.exists() and records.read_text(encoding="utf-8").count("\n") >= 1:
+            break
+        time.sleep(0.2)
+    assert proc.poll() is None, proc.stderr.read().decode() if proc.stderr else ""
+    time.sleep(3.0)  # into episode 1
+    os.kill(proc.pid, signal.SIGKILL)
+    proc.wait(timeout=30)
+    assert proc.returncode == -signal.SIGKILL
+    return out
+
+
+def test_a_killed_run_leaves_valid_lines_and_files(killed_run):
+    """After SIGKILL every events.jsonl and episodes.jsonl line is valid JSON; metrics parse."""
+    out = killed_run
+    events = _lines(out / "events.jsonl")
+    records = _lines(out / "episodes.jsonl")
+    assert [r["record"]["episode"] for r in records] == [0]
+    assert any(e.get("episode") == 1 for e in events), "killed before episode 1 started"
+    assert json.loads((out / "metrics.json").read_text())["episodes"] == 1
+    assert (out / "config.toml").is_file()
+    assert not list(out.glob(".*.tmp")), "a temporary file of an atomic write was left"
+
+
+def test_resume_with_other_settings_is_refused(killed_run):
+    """A resume whose seed differs from the stored run's names the field and changes nothing."""
+    before = (killed_run / "events.jsonl").read_bytes()
+    with pytest.raises(ConfigError, match=r"run\.seed.*7"):
+        run(
+            TINY,
+            episodes=3,
+            seed=8,
+            out=killed_run,
+            resume=True,
+            perception_factory=OraclePerception,
+        )
+    assert (killed_run / "events.jsonl").read_bytes() == before
+
+
+def test_cli_resume_errors_are_one_line(killed_run, tmp_path, capsys):
+    """`--resume` of a folder without a run, or with other settings, exits 2 with one line."""
+    assert main(["run", "--resume", str(tmp_path)]) == 2
+    assert main(["run", "--resume", str(killed_run), "--seed", "9"]) == 2
+    err = [line for line in capsys.readouterr().err.splitlines() if line.strip()]
+    assert len(err) == 2
+    assert "nothing to resume" in err[0]
+    assert "seed" in err[1]
+
+
+def test_resume_plays_each_missing_episode_once(killed_run):
+    """Resuming plays episodes 1 and 2 only; every episode is recorded and graded exactly once.
+
+    The interrupted episode's partial events are dropped, the first episode's record is kept
+    as it was, and the metrics are recomputed from all three records.
+    """
+    out = killed_run
+    first = _lines(out / "episodes.jsonl")[0]
+    played = []
+    result = run(
+        TINY,
+        episodes=3,
+        seed=7,
+        out=out,
+        resume=True,
+        perception_factory=OraclePerception,
+        progress=lambda k, record: played.append(k),
+    )
+    assert played == [1, 2]
+    records = _lines(out / "episodes.jsonl")
+    assert [r["record"]["episode"] for r in records] == [0, 1, 2]
+    assert records[0] == first
+    events = _lines(out / "events.jsonl")
+    for kind in ("graded", "episode_start"):
+        episodes = [e["episode"] for e in events if e.get("event") == kind]
+        assert episodes == [0, 1, 2], kind
+    assert sum(e.get("event") == "resumed" for e in events) == 1
+    metrics = json.loads((out / "metrics.json").read_text())
+    assert metrics["episodes"] == result.episodes == 3
+    assert [e["episode"] for e in metrics["episodes_detail"]] == [0, 1, 2]
+    assert [e["seed"] for e in metrics["episodes_detail"]] == [7, 8, 9]
+    assert metrics["phases"]["grasp"]["attempts"] == sum(r["phases"]["grasp"][0] for r in records)
+    assert read_events(out / "events.jsonl") == events
