@@ -1261,8 +1261,8 @@ class Supervisor:
         another object, not a misclassification). Either way the new estimate must have the
         same form (lying or not) and dimensions within 30 % or 1 cm: in clutter two touching
         objects are sometimes seen as one, and acting on that would aim the hand between them.
-        When no confident object matches, an uncertain one of the same form gives the target's
-        new position and yaw (its class is kept).
+        Uncertain objects are not used: one of the same form nearby is as often a neighbour
+        (a box beside a box) as the target seen badly.
         """
         if getattr(est, "track_id", -1) >= 0:
             same = [o for o in scene.objects if getattr(o, "track_id", -1) == est.track_id]
@@ -1275,21 +1275,7 @@ class Supervisor:
             d = float(np.linalg.norm(np.asarray(other.position)[:2] - np.asarray(est.position)[:2]))
             if d < dist:
                 best, dist = other, d
-        replaceable = dataclasses.is_dataclass(est)  # (a plain bool: no type narrowing of est)
-        if best is not None or not replaceable:
-            return best
-        # Not confidently seen (at the edge of a moving camera's view the material often is
-        # uncertain): an uncertain object of the same form where the target was still tells
-        # where it is. Its position and yaw are taken; the class stays the one decided on.
-        for other in getattr(scene, "uncertain", []):
-            if not _same_form(est, other):
-                continue
-            d = float(np.linalg.norm(np.asarray(other.position)[:2] - np.asarray(est.position)[:2]))
-            if d < dist:
-                best, dist = other, d
-        if best is None:
-            return None
-        return dataclasses.replace(est, position=np.asarray(best.position), yaw=float(best.yaw))
+        return best
 
     def _approach(self, est: Any, q_pre: FloatArray, alternative: bool) -> Step[Any]:
         """Follow the path to the pre-grasp while the overhead camera watches the object.
