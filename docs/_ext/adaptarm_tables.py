@@ -160,6 +160,7 @@ SAMPLES: dict[str, dict[str, Any]] = {
     },
     "Push": {"time": 1.0, "velocity": (0.02, 0.0)},
     "LightSpec": {"name": "key", "position": (0.8, -0.6, 1.6), "direction": (0.0, 0.0, -1.0)},
+    "FaultSpec": {"kind": "camera_drop"},
 }
 _PROBE = "?"  # a value of the wrong type for every number, list and bool validator
 
