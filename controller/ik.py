@@ -106,7 +106,7 @@ class IkConfig:
     damping: float = 1e-4  # [1/rad^2]
     lm_damping: float = 1e-3  # [-]
     dt: float = 0.05  # [s]
-    limit_margin: float = 0.01  # [rad]
+    limit_margin: float = 0.025  # [rad] (beyond the MPC's 15 mrad inset: see MpcConfig.q_margin)
     position_tolerance: float = 1e-4  # [m]
     orientation_tolerance: float = 1e-3  # [rad]
     max_iterations: int = 200

@@ -76,7 +76,8 @@ NU = NQ  # input: joint acceleration
 FEASIBILITY_TOL = 1e-5  # largest accepted constraint violation of a QP solution
 _HPIPM_MAX_ITER = 1  # HPIPM's return status "maximum number of iterations reached"
 _BAND_SLACK = 0.002  # [rad] past the braking distance, how far a bound inside the band may lie
-_LIMIT_INSET = 0.005  # [rad] the closest a planned node may come to a joint position limit
+_LIMIT_INSET = 0.015  # [rad] the closest a planned node may come to a joint limit (3× the
+# safety monitor's 5 mrad margin, leaving the rest for tracking)
 
 
 class MpcStatus(enum.Enum):
@@ -108,7 +109,7 @@ class MpcConfig:
         w_posture: Weight pulling toward the posture (redundancy resolution).
         q_margin: Margin kept from the joint position limits [rad]; where the arm already is
             inside it, the bound is widened to its braking distance (+ 2 mrad) past it, never
-            within 5 mrad of a limit.
+            within 15 mrad of a limit.
         limit_fraction: Fraction of libfranka's velocity, acceleration, jerk and torque limits
             used as hard bounds (tracking between ticks needs the rest).
         max_failures: Failed solves in a row before the controller holds position.

@@ -131,7 +131,7 @@ def test_a_start_inside_the_limit_margin_is_planned_not_held():
     """Joint 2 starts 23 mrad from its limit (inside the 50 mrad band; planned paths may go there).
 
     The tick still finds a plan (not SHIFTED or HOLD) that brakes and never comes closer than
-    5 mrad to the limit, and a start outside the band keeps the band.
+    15 mrad to the limit (3× the safety monitor's margin); a start outside the band keeps it.
     """
     mpc = TcpMpc()
     rng = np.random.default_rng(5)
@@ -143,7 +143,7 @@ def test_a_start_inside_the_limit_margin_is_planned_not_held():
     mpc.reset(q0)
     result = mpc.solve(0.0, q0, v0, target)
     assert result.status in (MpcStatus.OK, MpcStatus.INEXACT), result.solver_status
-    assert np.all(result.plan.x[1:, 1] >= PANDA_LIMITS.q_min[1] + 0.005 - 1e-6)
+    assert np.all(result.plan.x[1:, 1] >= PANDA_LIMITS.q_min[1] + 0.015 - 1e-6)
     mpc.reset(Q_READY)
     plan = mpc.solve(0.0, Q_READY, np.zeros(NQ), target).plan
     assert np.all(plan.x[:, :NQ] >= mpc.x_lb[:NQ] - 1e-6)
