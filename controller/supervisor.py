@@ -629,6 +629,14 @@ class Supervisor:
         Arrival also needs the arm nearly at rest and the orientation within 10 × tolerance rad.
         """
         self.arm.set_target(target, min(speed * self._speed(), 1.0))
+        yield from self._advance(timeout, self._arrival(target, tolerance))
+
+    def _arrival(self, target: Any, tolerance: float) -> Callable[[], bool]:
+        """Whether the TCP has arrived at ``target``'s final pose, as a check for `_advance`.
+
+        Within ``tolerance`` [m] and 10 × tolerance [rad], joint speeds (norm) under
+        25 × tolerance [rad/s], and a moving reference (with ``done``) at its end.
+        """
         io = self._io
         assert io is not None
         final = PoseTarget(
@@ -646,7 +654,7 @@ class Supervisor:
                 np.linalg.norm(e[:3]) < tolerance and np.linalg.norm(e[3:]) < 10 * tolerance
             )
 
-        yield from self._advance(timeout, arrived)
+        return arrived
 
     def _line(
         self,
@@ -656,15 +664,19 @@ class Supervisor:
         tolerance: float = 0.002,
     ) -> Step[None]:
         """Move the TCP along a straight line to ``goal_T`` at path speed ``speed`` [m/s]."""
+        line = self._line_from_here(goal_T, speed)
+        yield from self._move_tcp(
+            line, timeout if timeout is not None else line.duration + 1.5, tolerance=tolerance
+        )
+
+    def _line_from_here(self, goal_T: FloatArray, speed: float) -> LinearMove:
+        """A straight TCP line from the measured pose to ``goal_T`` at ``speed`` [m/s] (scaled)."""
         io = self._io
         assert io is not None
         s = io.sensors()
         start = self.arm.mpc.tcp_pose(s.q, s.gripper_width).translation
-        line = LinearMove(
+        return LinearMove(
             start, goal_T[:3, 3], goal_T[:3, :3], io.time, v_max=speed * self._speed()
-        )
-        yield from self._move_tcp(
-            line, timeout if timeout is not None else line.duration + 1.5, tolerance=tolerance
         )
 
     def _plan_path(self, q_goal: FloatArray) -> JointPath:
@@ -1189,23 +1201,13 @@ class Supervisor:
         """
         io = self._io
         assert io is not None
-        s = io.sensors()
-        start = self.arm.mpc.tcp_pose(s.q, s.gripper_width).translation
-        speed = self.config.descent_speed * self._speed()
-        line = LinearMove(start, grasp.T_grasp[:3, 3], grasp.T_grasp[:3, :3], io.time, v_max=speed)
+        line = self._line_from_here(grasp.T_grasp, self.config.descent_speed)
         self.arm.set_target(line, min(self._speed(), 1.0))
-        final = PoseTarget.from_matrix(grasp.T_grasp)
+        arrived = self._arrival(line, 0.002)
         height = object_height(est.shape, est.size, est.lying)
         watch_above = float(est.position[2]) + 0.5 * height + PAD_HALF_HEIGHT  # TCP height [m]
         end = io.time + line.duration + 1.5
         period = max(self.config.perception_period - self.config.perception_delay, 0.0)
-
-        def arrived() -> bool:
-            s = io.sensors()
-            if np.linalg.norm(s.v) > 0.05 or not line.done(io.time):
-                return False
-            e = self.arm.mpc.pose_error(s.q, final, s.gripper_width)
-            return bool(np.linalg.norm(e[:3]) < 0.002 and np.linalg.norm(e[3:]) < 0.02)
 
         while io.time < end and not arrived():
             s = io.sensors()
