@@ -256,7 +256,7 @@ def bench_planner_query(n_queries: int) -> dict[str, Any]:
 
 
 def bench_ik_step(repeats: int) -> dict[str, Any]:
-    """One IK step (build + proxsuite solve) on the reaching task."""
+    """One IK step (build + DAQP solve) on the reaching task."""
     solver = IkSolver()
     target = _reach_target(solver)
     timing = time_calls(_reaching(lambda q: solver.step(q, target)), repeats=repeats, warmup=50)
@@ -266,7 +266,7 @@ def bench_ik_step(repeats: int) -> dict[str, Any]:
     solve = time_calls(lambda: solve_ik(problem, qp=solver.qp), repeats=repeats, warmup=50)
     return {
         "item": "ik_step",
-        "what": "IkSolver.step: FK + Jacobian + QP build + proxsuite dense solve (7 variables)",
+        "what": "IkSolver.step: FK + Jacobian + QP build + DAQP solve (7 variables, simple bounds)",
         "config": {"dt_s": solver.config.dt, "reach_steps": _REACH_STEPS},
         "step": timing,
         "build_only": build,
@@ -503,7 +503,7 @@ def main(argv: list[str] | None = None) -> dict[str, Any]:
     step = by["ik_step"]["step"]
     row("IK step (build + solve)", _us(step), "µs", "p50 ≤ 60", step["median_ms"] <= 0.060)
     row("  IK build only", _us(by["ik_step"]["build_only"]), "µs")
-    row("  IK solve only (proxsuite)", _us(by["ik_step"]["solve_only"]), "µs")
+    row("  IK solve only (DAQP)", _us(by["ik_step"]["solve_only"]), "µs")
     row("IK solve to convergence", _ms(by["ik_solve"]["solve"]), "ms")
     if by["pink_peer"]["ran"]:
         row("pink solve_ik step (peer)", _us(by["pink_peer"]["step"]), "µs")

@@ -10,7 +10,10 @@ calibration stay nominal.
 * **slippery / grippy** — contact friction off by ±50 % from the catalog's;
 * **camera-bias** — the robot's belief of its cameras' position is off by a fixed vector (a
   calibration error: every perceived position shifts by it);
-* **moving** — every object is pushed across the table once, early in the episode.
+* **moving** — every object is pushed across the table once, early in the episode;
+* **heavy-slippery** — both at once (mass ×1.5, friction ×0.5): the squeeze the catalog asks
+  for is a third of what holds the object;
+* **worn-heavy** — a worn arm carrying objects 50 % heavier than the catalog says.
 
 Training randomises over a subset (:func:`suite`) episode by episode (domain randomisation).
 """
@@ -36,6 +39,8 @@ DISTURBANCE_NAMES = (
     "grippy",
     "camera-bias",
     "moving",
+    "heavy-slippery",
+    "worn-heavy",
 )
 
 
@@ -148,6 +153,16 @@ _SUITE = {
     "camera-bias": Disturbance(name="camera-bias", camera_position_bias=(0.015, -0.015, 0.0)),
     "moving": Disturbance(
         name="moving", push_velocity=(0.0, 0.03), push_time=2.5, push_duration=1.0
+    ),
+    "heavy-slippery": Disturbance(
+        name="heavy-slippery", payload_mass_scale=1.5, friction_scale=0.5
+    ),
+    "worn-heavy": Disturbance(
+        name="worn-heavy",
+        joint_friction_scale=3.0,
+        joint_damping_scale=3.0,
+        actuator_gain_scale=0.8,
+        payload_mass_scale=1.5,
     ),
 }
 

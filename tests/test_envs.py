@@ -172,11 +172,9 @@ def test_zero_residual_reproduces_the_mpc_exactly(zero_and_plain):
         f"first difference at decision point {differ[0]} of {len(env_obs)}, entries "
         f"{np.flatnonzero(env_obs[differ[0]] != plain_obs[differ[0]]).tolist()}"
     )
-    # The arm and the fingers end where the plain run's do. Not bit for bit: on the loaded
-    # shared machine the final float64 state differed by ~1e-5 in 3 of 7 runs (identical in
-    # the others) while every float32 observation above agreed; the source of that
-    # run-to-run difference is not found yet (see docs/learning.md).
-    np.testing.assert_allclose(env_qpos[:9], plain_qpos[:9], atol=1e-4)
+    # The arm and the fingers end where the plain run's do, bit for bit (the IK QP's solver
+    # gives the same bits for the same problem: see adaptarm.controller.ik.IkQp).
+    np.testing.assert_array_equal(env_qpos, plain_qpos)
     assert env_outcome.grip_forces == plain_outcome.grip_forces
 
 

@@ -13,6 +13,7 @@ from hypothesis import strategies as st
 from adaptarm.controller.ik import (
     IkConfig,
     IkProblem,
+    IkQp,
     IkSolver,
     build_ik,
     pose_error,
@@ -67,7 +68,7 @@ def test_reaches_random_reachable_poses(solver: IkSolver) -> None:
 def test_every_iterate_respects_joint_limits(solver: IkSolver, seed: int) -> None:
     """Every iterate stays inside the joint range with the configured margin.
 
-    Steps toward a random target from random starts; the margin holds to proxsuite's tolerance.
+    Steps toward a random target from random starts; the margin holds to the QP's primal tolerance.
     """
     rng = np.random.default_rng(seed)
     margin = solver.config.limit_margin
@@ -224,3 +225,38 @@ def test_invalid_inputs_raise_config_error(solver: IkSolver) -> None:
         solver.step(Q_READY, reflection)
     with pytest.raises(ConfigError, match="T_target: must be finite"):
         solver.step(Q_READY, np.full((4, 4), np.inf))
+
+
+@settings(max_examples=60, deadline=None, derandomize=True)
+@given(seed=seeds)
+def test_ik_qp_is_exact_and_bit_reproducible(solver: IkSolver, seed: int) -> None:
+    """The step's QP meets its KKT conditions, and a fresh solver gives the same bits.
+
+    An IK problem from a random configuration toward a random target: on the free joints the
+    gradient Hx + c vanishes; at a lower bound it is ≥ 0, at an upper bound ≤ 0. Two IkQp objects
+    (their buffers elsewhere in memory) return identical arrays — what the residual policy's
+    zero-action test needs of two episodes with one seed.
+    """
+    rng = np.random.default_rng(seed)
+    problem = solver.build(_random_q(rng), solver.tcp_pose(_random_q(rng, margin=0.0)))
+    x, status = IkQp().solve(problem.H, problem.c, problem.lower, problem.upper)
+    assert status == "optimal"
+    again, _ = IkQp().solve(problem.H.copy(), problem.c.copy(), problem.lower, problem.upper)
+    np.testing.assert_array_equal(x, again)
+    g = problem.H @ x + problem.c
+    scale = 1e-9 * (1.0 + np.abs(problem.H).max() + np.abs(problem.c).max())
+    at_lower = x <= problem.lower + 1e-12
+    at_upper = x >= problem.upper - 1e-12
+    free = ~(at_lower | at_upper)
+    assert np.all(np.abs(g[free]) <= scale)
+    assert np.all(g[at_lower & ~at_upper] >= -scale)
+    assert np.all(g[at_upper & ~at_lower] <= scale)
+    assert np.all(x >= problem.lower - 1e-7) and np.all(x <= problem.upper + 1e-7)
+
+
+def test_ik_qp_reports_an_empty_box(solver: IkSolver) -> None:
+    """Bounds with lower > upper are reported as a failed step, not returned as a step."""
+    problem = solver.build(np.array(Q_READY), solver.tcp_pose(np.array(Q_READY)))
+    bad = problem._replace(lower=problem.upper + 0.1)
+    with pytest.raises(NoSolutionFound, match="DAQP status infeasible"):
+        solve_ik(bad)
