@@ -26,6 +26,7 @@ the training curves of that run (``curves.png``, ``curves.json``) from its Tenso
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import json
 import math
 import time
@@ -83,12 +84,24 @@ def _actor(method: str, spec: str | None) -> tuple[Any, bool]:
 
 
 def play(method: str, spec: str | None, config: EnvConfig, episodes: list[tuple[str, str, int]]):
-    """Play ``episodes`` (disturbance, object, seed) with one method; one record each."""
-    act, goal = _actor(method, spec)
+    """Play ``episodes`` (disturbance, object, seed) with one method; one record each.
+
+    A method named ``...+adapt`` runs with the supervisor's online grip adaptation: its memory
+    is kept from episode to episode and forgotten where the disturbance changes (each
+    disturbance is a world the robot works in for its episodes).
+    """
+    adapt = method.endswith("+adapt")
+    act, goal = _actor(method.removesuffix("+adapt"), spec)
+    if adapt:
+        config = dataclasses.replace(config, adapt_grip=True)
     env = (ResidualGoalEnv if goal else ResidualEnv)(config)
     records = []
+    world = None
     try:
         for name, obj, seed in episodes:
+            if name != world:
+                env.supervisor.grip_memory.reset()
+                world = name
             env.reset(seed=seed, options={"disturbance": name, "objects": (obj,)})
             if hasattr(act, "reset"):
                 act.reset()
@@ -135,6 +148,7 @@ def play(method: str, spec: str | None, config: EnvConfig, episodes: list[tuple[
                     "dropped": bool(truth.dropped),
                     "safety_violations": int(env.supervisor.safety.report.total),
                     "error": info.get("error"),
+                    "grip_memory": env.supervisor.grip_memory.snapshot(),
                 }
             )
             print(
@@ -243,6 +257,9 @@ def main(argv: list[str] | None = None) -> dict[str, Any]:
     parser.add_argument("--objects", default=",".join(TRAINING_OBJECTS))
     parser.add_argument("--policy", default=None, help="residual policy file (default: shipped)")
     parser.add_argument("--no-rl", action="store_true", help="MPC alone only")
+    parser.add_argument(
+        "--adapt", action="store_true", help="also each method with online grip adaptation"
+    )
     parser.add_argument("--baseline", action="append", default=[], help="NAME=ZIP (SB3 model)")
     parser.add_argument("--curves", default=None, help="a training run folder to plot")
     parser.add_argument("--out", default="runs/bench_mpc_vs_rl")
@@ -252,16 +269,19 @@ def main(argv: list[str] | None = None) -> dict[str, Any]:
     if args.quick:
         names, seeds = ["nominal", "heavy", "slippery"], 1
     objects = args.objects.split(",")
+    # Per disturbance, the objects take turns (a mixed stream, as on a real line).
     episodes = [
         (n, o, SEED_BASE + 100 * i + s)
         for n in names
-        for i, o in enumerate(objects)
         for s in range(seeds)
+        for i, o in enumerate(objects)
     ]
     config = EnvConfig(objects=tuple(objects), disturbances=tuple(names), episode_time=20.0)
     methods: list[tuple[str, str | None]] = [("mpc", None)]
     if not args.no_rl:
         methods.append(("mpc+rl", args.policy))
+    if args.adapt:
+        methods += [(f"{m}+adapt", spec) for m, spec in methods]
     for b in args.baseline:
         name, _, path = b.partition("=")
         methods.append((name, path))

@@ -125,3 +125,172 @@ class ActuatorGainEstimator:
             return tau
         cfg = self.config
         return np.asarray(tau / np.clip(self.gain, cfg.gain_min, cfg.gain_max), dtype=np.float64)
+
+
+# ------------------------------------------------------------------------------- grip memory
+@dataclass(frozen=True, kw_only=True)
+class GripMemoryConfig:
+    """Settings of the per-material memory of mass and friction (:class:`GripMemory`).
+
+    Attributes:
+        enabled: Use the memory when sizing squeezes (False: the catalog's values, as before).
+        slip_factor: Factor on a material's friction estimate each time an object of it slides
+            out of the closed hand on a lift, in (0, 1).
+        min_friction_scale: Lowest friction estimate, as a fraction of the catalog's, in
+            (0, 1].
+        mass_weight: Weight of a new weighing in the mass estimate (exponential average), in
+            (0, 1].
+        mass_scale_range: Range of the mass estimate, as a multiple of the catalog's
+            density × volume: ``(low, high)`` with 0 < low ≤ 1 ≤ high ≤ 10.
+        regrip_ratio: Weighed / expected mass above which the squeeze is raised at once, before
+            the transport (> 1).
+    """
+
+    enabled: bool = True
+    slip_factor: float = 0.5
+    min_friction_scale: float = 0.2
+    mass_weight: float = 0.5
+    mass_scale_range: tuple[float, float] = (0.3, 3.0)
+    regrip_ratio: float = 1.15
+
+    def __post_init__(self) -> None:
+        if not isinstance(self.enabled, bool):
+            raise ConfigError(
+                "must be true or false", field="enabled", value=self.enabled, allowed="bool"
+            )
+        for name, lo, hi, lo_open in (
+            ("slip_factor", 0.0, 1.0, True),
+            ("min_friction_scale", 0.0, 1.0, True),
+            ("mass_weight", 0.0, 1.0, True),
+        ):
+            value = getattr(self, name)
+            ok = isinstance(value, int | float) and math.isfinite(value)
+            if not ok or not (lo < value <= hi if lo_open else lo <= value <= hi):
+                raise ConfigError(
+                    "out of range", field=name, value=value, allowed=f"({lo:g}, {hi:g}]"
+                )
+        if self.slip_factor == 1.0:
+            raise ConfigError(
+                "a slip must lower the estimate", field="slip_factor", value=1.0, allowed="(0, 1)"
+            )
+        lo_m, hi_m = (float(x) for x in self.mass_scale_range)
+        if not (0.0 < lo_m <= 1.0 <= hi_m <= 10.0):
+            raise ConfigError(
+                "(low, high) with 0 < low ≤ 1 ≤ high ≤ 10",
+                field="mass_scale_range",
+                value=self.mass_scale_range,
+                allowed="0 < low ≤ 1 ≤ high ≤ 10",
+            )
+        if not (
+            isinstance(self.regrip_ratio, int | float)
+            and math.isfinite(self.regrip_ratio)
+            and self.regrip_ratio > 1.0
+        ):
+            raise ConfigError(
+                "must be > 1", field="regrip_ratio", value=self.regrip_ratio, allowed="> 1"
+            )
+
+
+class GripMemory:
+    """What the hand has learned about each material's true mass and friction.
+
+    The catalog gives a density and a friction coefficient per material; the world may differ
+    (a wet part, a heavier batch). Two observations correct it, material by material, and are
+    kept across objects and episodes for as long as the supervisor lives:
+
+    * **weighing** — after each lift the wrist F/T sensor weighs the payload; the ratio of the
+      weighed to the expected mass enters an exponential average (``mass_weight``), so the next
+      squeeze of that material is sized for the mass seen;
+    * **slip** — an object that slid out of the closed hand on the lift had less friction than
+      assumed (the squeeze was sized for the catalog's friction with a safety factor): its
+      material's friction estimate is multiplied by ``slip_factor`` (down to
+      ``min_friction_scale``). The squeeze the grip model asks for grows as 1/μ, so a slip
+      roughly doubles the next squeeze — what the supervisor did before for one object only, now
+      remembered.
+
+    A slip shows only the demand of the grip, mass over friction (the object was not weighed:
+    it fell out). When a weighing later finds the material heavier, the friction estimate is
+    raised so that the demand stays what the slips showed (at most the catalog's friction):
+    booking the same evidence on both would ask for far more force than needed — or more than
+    the hand has, and the object would be reported as impossible to hold.
+
+    Nothing here raises a force past a limit: the supervisor still caps every squeeze at the
+    crush limit of the held object and the hand's force limit.
+
+    Args:
+        config: Settings.
+    """
+
+    def __init__(self, config: GripMemoryConfig | None = None) -> None:
+        self.config = config or GripMemoryConfig()
+        self._mass: dict[str, float] = {}
+        self._friction: dict[str, float] = {}
+        #: Weighings and slips seen, per material.
+        self.weighings: dict[str, int] = {}
+        self.slips: dict[str, int] = {}
+
+    def reset(self) -> None:
+        """Forget everything: every material as the catalog says."""
+        self._mass.clear()
+        self._friction.clear()
+        self.weighings.clear()
+        self.slips.clear()
+
+    def mass_scale(self, material: str) -> float:
+        """True / catalog mass of ``material`` as estimated (1 when unknown or disabled)."""
+        return self._mass.get(material, 1.0) if self.config.enabled else 1.0
+
+    def friction_scale(self, material: str) -> float:
+        """True / catalog friction of ``material`` as estimated (1 when unknown or disabled)."""
+        return self._friction.get(material, 1.0) if self.config.enabled else 1.0
+
+    def weighed(self, material: str, expected_kg: float, measured_kg: float) -> float:
+        """Record a weighing; returns the new mass scale of ``material``.
+
+        A non-finite or non-positive reading, or a non-positive expectation, is skipped (a
+        sensor fault is not evidence).
+        """
+        if not (
+            math.isfinite(expected_kg)
+            and math.isfinite(measured_kg)
+            and expected_kg > 0
+            and measured_kg > 0
+        ):
+            return self.mass_scale(material)
+        lo, hi = self.config.mass_scale_range
+        ratio = min(max(measured_kg / expected_kg, lo), hi)
+        old = self._mass.get(material)
+        w = self.config.mass_weight
+        new = ratio if old is None else (1.0 - w) * old + w * ratio
+        self._mass[material] = new
+        friction = self._friction.get(material)
+        if friction is not None:
+            # The slips were seen before the object could be weighed, so they measured the
+            # grip's demand, mass over friction, and were booked on friction alone. Keep that
+            # demand and let the mass explain its part: μ ← m_new / (m_old / μ), at most the
+            # catalog's (then the weighing alone sets the demand).
+            demand = (1.0 if old is None else old) / friction
+            self._friction[material] = min(max(new / demand, self.config.min_friction_scale), 1.0)
+        self.weighings[material] = self.weighings.get(material, 0) + 1
+        return self.mass_scale(material)
+
+    def slipped(self, material: str) -> float:
+        """Record a slip-out on a lift; returns the new friction scale of ``material``."""
+        cfg = self.config
+        old = self._friction.get(material, 1.0)
+        self._friction[material] = max(old * cfg.slip_factor, cfg.min_friction_scale)
+        self.slips[material] = self.slips.get(material, 0) + 1
+        return self.friction_scale(material)
+
+    def snapshot(self) -> dict[str, dict[str, float]]:
+        """Per material: the mass and friction scales and the evidence counts (for logs)."""
+        names = sorted(set(self._mass) | set(self._friction))
+        return {
+            m: {
+                "mass_scale": round(self._mass.get(m, 1.0), 4),
+                "friction_scale": round(self._friction.get(m, 1.0), 4),
+                "weighings": self.weighings.get(m, 0),
+                "slips": self.slips.get(m, 0),
+            }
+            for m in names
+        }

@@ -43,6 +43,7 @@ import numpy.typing as npt
 import pinocchio as pin
 
 from adaptarm._schema import as_float, as_int
+from adaptarm.controller.adaptation import GripMemory, GripMemoryConfig
 from adaptarm.controller.arm import ArmController
 from adaptarm.controller.cartesian import LinearMove
 from adaptarm.controller.collision import CollisionChecker, CollisionConfig
@@ -235,6 +236,9 @@ class SupervisorConfig:
         tcp_speed_max: Largest TCP speed of joint moves [m/s] (libfranka's is 1.7 m/s; a held
             object swings less at lower speed).
         episode_time: Time limit of one episode [s] (None: the scenario's).
+        adapt_grip: Learn each material's true mass (from the wrist F/T sensor) and friction
+            (from slips) online, across objects and episodes, and size squeezes with them
+            (:class:`~adaptarm.controller.adaptation.GripMemory`); False: the catalog's values.
     """
 
     decision_period: float = 0.04  # [s]
@@ -259,8 +263,13 @@ class SupervisorConfig:
     view_settle: float = 0.3  # [s]
     tcp_speed_max: float = 0.8  # [m/s]
     episode_time: float | None = None  # [s]
+    adapt_grip: bool = False
 
     def __post_init__(self) -> None:
+        if not isinstance(self.adapt_grip, bool):
+            raise ConfigError(
+                "must be true or false", field="adapt_grip", value=self.adapt_grip, allowed="bool"
+            )
         positive = (
             "decision_period",
             "perception_period",
@@ -502,6 +511,9 @@ class Supervisor:
         self.planner = JointPlanner(self.checker, PlannerConfig())
         self.grasp_config = GraspConfig()
         self.grip_config = GripConfig(safety_margin=self.config.grip_margin)
+        #: Per-material mass and friction learned online (used when ``config.adapt_grip``); it
+        #: lives as long as the supervisor, across episodes.
+        self.grip_memory = GripMemory(GripMemoryConfig(enabled=self.config.adapt_grip))
         # Commands are checked with their reference derivatives; measured accelerations would be
         # finite differences of encoder velocities, dominated by contact impacts at 1 kHz.
         self.safety = SafetyMonitor(
@@ -851,9 +863,14 @@ class Supervisor:
 
     def _grip_force(self, est: Any, grasp: Grasp) -> float:
         material = self.catalog.material(est.material)
+        memory = self.grip_memory
+        mass = self._mass(est) * memory.mass_scale(est.material)
+        friction = memory.friction_scale(est.material)
+        if friction != 1.0:
+            material = dataclasses.replace(material, friction=material.friction * friction)
         task = GripTask.from_material(
             material,
-            self._mass(est),
+            mass,
             width=grasp.width,
             acceleration=(self.config.transport_accel, 0.0, 0.0),
             grasp_axis=(0.0, 1.0, 0.0),
@@ -1145,9 +1162,13 @@ class Supervisor:
             return None
         force = self._grip_force(est, grasp)
         # An object that slipped out on a lift has less friction than the catalog says: each
-        # such slip doubles the squeeze, kept within 80 % of the crush limit.
-        boost = 2.0**self._lift_slips
-        cap = 0.8 * self._held_crush if self._lift_slips else self._held_crush
+        # such slip doubles the squeeze, kept within 80 % of the crush limit. With the grip
+        # memory the slip has lowered the material's friction estimate instead, which raises
+        # the squeeze through the grip model (and is remembered for the next object).
+        memory = self.grip_memory
+        boost = 1.0 if memory.config.enabled else 2.0**self._lift_slips
+        lowered = self._lift_slips or memory.friction_scale(est.material) < 1.0
+        cap = 0.8 * self._held_crush if lowered else self._held_crush
         force = float(
             np.clip(
                 boost * force + self._residual.grip_force,
@@ -1170,11 +1191,17 @@ class Supervisor:
         s = io.sensors()
         if not self._holding(s, force):
             self._event("grasp_failed", stage="lift", width=s.gripper_width)
-            self._lift_slips += int(s.gripper_width < 0.003)  # it slid out of the closed hand
+            if s.gripper_width < 0.003:  # it slid out of the closed hand
+                self._lift_slips += 1
+                if memory.config.enabled:
+                    scale = memory.slipped(est.material)
+                    self._event("adapted", material=est.material, friction_scale=scale)
             return None
         if s.ft_valid and math.isfinite(f_before):
             payload = (float(np.linalg.norm(s.wrist_force)) - f_before) / 9.81
             self._event("weighed", payload_kg=payload)
+            if memory.config.enabled:
+                force = yield from self._regrip(est, grasp, force, payload)
             if payload > self.limits.payload_max:
                 self._report(
                     est,
@@ -1238,6 +1265,36 @@ class Supervisor:
                         return seen, regrasp
             yield from self._advance(period, arrived)
         return est, None
+
+    def _regrip(self, est: Any, grasp: Grasp, force: float, payload: float) -> Step[float]:
+        """Learn from a weighing; squeeze harder now if the object is heavier than expected.
+
+        Returns the squeeze in force afterwards [N]. The raised squeeze is the grip model's for
+        the weighed mass, within the same caps as the first one.
+        """
+        expected = self._mass(est)
+        scale = self.grip_memory.weighed(est.material, expected, payload)
+        self._event("adapted", material=est.material, mass_scale=scale)
+        if not (
+            math.isfinite(payload) and payload > self.grip_memory.config.regrip_ratio * expected
+        ):
+            return force
+        lowered = self._lift_slips or self.grip_memory.friction_scale(est.material) < 1.0
+        cap = 0.8 * self._held_crush if lowered else self._held_crush
+        needed = float(
+            min(
+                self._grip_force(est, grasp) + self._residual.grip_force,
+                cap,
+                self.limits.gripper_force_max,
+            )
+        )
+        if needed <= force:
+            return force
+        self._set_grip(GripperCommand(width=0.0, force=needed, speed=0.1), squeeze=True)
+        yield from self._advance(0.2)
+        self._outcome.grip_forces.append((needed, self._held_crush))
+        self._event("regrip", force=needed, before=force, payload_kg=payload)
+        return needed
 
     def _closed(self, force: float) -> bool:
         s = self._io.sensors() if self._io else None

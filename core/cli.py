@@ -113,6 +113,8 @@ def _resume_settings(args: argparse.Namespace) -> None:
         args.controller = stored.get("controller", "mpc")
     if args.episodes is None:
         args.episodes = stored.get("episodes", 1)
+    if not args.adapt_grip:
+        args.adapt_grip = bool(stored.get("supervisor", {}).get("adapt_grip", False))
 
 
 def _cmd_run(args: argparse.Namespace) -> int:
@@ -155,6 +157,7 @@ def _cmd_run(args: argparse.Namespace) -> int:
             viewer=args.viewer,
             progress=progress,
             resume=args.resume is not None,
+            supervisor_config={"adapt_grip": True} if args.adapt_grip else None,
         )
     finally:
         for bar in bars:
@@ -217,6 +220,11 @@ def build_parser() -> argparse.ArgumentParser:
         metavar="DIR",
         default=None,
         help="continue the interrupted run in DIR (its settings; recorded episodes are kept)",
+    )
+    p.add_argument(
+        "--adapt-grip",
+        action="store_true",
+        help="learn each material's mass and friction online, across episodes",
     )
     p.add_argument("--video", default=None, help="write an mp4 of the overhead camera here")
     p.add_argument("--viewer", action="store_true", help="open MuJoCo's viewer (needs a display)")

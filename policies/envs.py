@@ -142,6 +142,9 @@ class EnvConfig:
         goal_threshold: Distance at which the goal variant counts the goal reached [m].
         action: Scaling of the action.
         reward: Reward scales.
+        adapt_grip: The supervisor learns each material's mass and friction online
+            (:class:`~adaptarm.controller.adaptation.GripMemory`), kept across this
+            environment's episodes until ``supervisor.grip_memory.reset()``.
     """
 
     scenario: str = "default"
@@ -156,8 +159,13 @@ class EnvConfig:
     goal_threshold: float = 0.08  # [m]
     action: ActionConfig = field(default_factory=ActionConfig)
     reward: RewardConfig = field(default_factory=RewardConfig)
+    adapt_grip: bool = False
 
     def __post_init__(self) -> None:
+        if not isinstance(self.adapt_grip, bool):
+            raise ConfigError(
+                "must be true or false", field="adapt_grip", value=self.adapt_grip, allowed="bool"
+            )
         for name in ("episode_time", "decision_period", "goal_threshold"):
             value = getattr(self, name)
             if not (isinstance(value, int | float) and math.isfinite(value) and value > 0):
@@ -194,6 +202,7 @@ class EnvConfig:
             camera_width=self.camera_width,
             camera_height=self.camera_height,
             episode_time=self.episode_time,
+            adapt_grip=self.adapt_grip,
         )
 
 

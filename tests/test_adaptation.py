@@ -1,0 +1,158 @@
+"""Online grip adaptation: the per-material memory of mass and friction, and its use in squeezes.
+
+The actuator-gain estimate is tested with the faults (test_faults.py); the closed-loop effect of
+the grip memory on a heavy, slippery world is measured by ``benchmarks/mpc_vs_rl.py --adapt``.
+"""
+
+from __future__ import annotations
+
+import math
+from types import SimpleNamespace
+
+import numpy as np
+import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
+from oracle import OraclePerception
+
+from adaptarm.controller.adaptation import GripMemory, GripMemoryConfig
+from adaptarm.controller.supervisor import Supervisor, SupervisorConfig
+from adaptarm.errors import ConfigError
+from adaptarm.models.catalog import Shape
+from adaptarm.sim.scenario import load_scenario
+from adaptarm.sim.world import World
+
+
+def test_unknown_material_is_as_the_catalog_says():
+    memory = GripMemory()
+    assert memory.mass_scale("metal") == 1.0 and memory.friction_scale("metal") == 1.0
+    assert memory.snapshot() == {}
+
+
+def test_a_slip_lowers_friction_down_to_the_floor():
+    """Each slip multiplies the estimate by slip_factor; it stops at min_friction_scale."""
+    memory = GripMemory(GripMemoryConfig(slip_factor=0.5, min_friction_scale=0.2))
+    assert memory.slipped("plastic") == 0.5
+    assert memory.slipped("plastic") == 0.25
+    assert memory.slipped("plastic") == 0.2
+    assert memory.friction_scale("wood") == 1.0  # other materials untouched
+    assert memory.snapshot()["plastic"]["slips"] == 3
+
+
+@settings(max_examples=50, deadline=None, derandomize=True)
+@given(
+    ratios=st.lists(st.floats(0.05, 20.0), min_size=1, max_size=12),
+    weight=st.floats(0.05, 1.0),
+)
+def test_mass_scale_is_a_clipped_exponential_average(ratios, weight):
+    """The estimate stays in mass_scale_range and equals the average of the clipped ratios."""
+    cfg = GripMemoryConfig(mass_weight=weight, mass_scale_range=(0.3, 3.0))
+    memory = GripMemory(cfg)
+    expected = None
+    for r in ratios:
+        clipped = min(max(r, 0.3), 3.0)
+        expected = clipped if expected is None else (1 - weight) * expected + weight * clipped
+        got = memory.weighed("metal", 0.5, 0.5 * r)
+        assert 0.3 - 1e-12 <= got <= 3.0 + 1e-12
+    assert memory.mass_scale("metal") == pytest.approx(expected, rel=1e-9)
+
+
+def test_bad_readings_are_not_evidence():
+    memory = GripMemory()
+    for measured in (math.nan, math.inf, -0.1, 0.0):
+        assert memory.weighed("glass", 0.2, measured) == 1.0
+    assert memory.weighed("glass", 0.0, 0.2) == 1.0
+    assert memory.snapshot() == {}
+
+
+def test_disabled_memory_reports_nominal_values():
+    memory = GripMemory(GripMemoryConfig(enabled=False))
+    memory.slipped("metal")
+    memory.weighed("metal", 0.5, 1.0)
+    assert memory.mass_scale("metal") == 1.0 and memory.friction_scale("metal") == 1.0
+
+
+@pytest.mark.parametrize(
+    ("field", "value"),
+    [
+        ("slip_factor", 1.0),
+        ("slip_factor", 0.0),
+        ("min_friction_scale", 1.5),
+        ("mass_weight", 0.0),
+        ("mass_scale_range", (1.2, 3.0)),
+        ("mass_scale_range", (0.5, 20.0)),
+        ("regrip_ratio", 1.0),
+        ("regrip_ratio", math.nan),
+        ("enabled", "yes"),
+    ],
+)
+def test_grip_memory_config_names_the_bad_field(field, value):
+    with pytest.raises(ConfigError) as err:
+        GripMemoryConfig(**{field: value})
+    assert err.value.field == field
+
+
+@pytest.fixture(scope="module")
+def adaptive_supervisor():
+    scenario = load_scenario("default")
+    world = World(scenario, seed=0)
+    sup = Supervisor(scenario, OraclePerception(world), config=SupervisorConfig(adapt_grip=True))
+    yield sup
+    world.close()
+
+
+def _cylinder(material: str = "metal") -> SimpleNamespace:
+    return SimpleNamespace(
+        material=material,
+        shape=Shape.CYLINDER,
+        size=(0.03, 0.1),
+        lying=False,
+        position=(0.4, 0, 0.05),
+    )
+
+
+def _grasp(width: float = 0.06) -> SimpleNamespace:
+    return SimpleNamespace(width=width)
+
+
+def test_learned_slip_and_weight_raise_the_squeeze(adaptive_supervisor):
+    """After a slip the squeeze grows ≈ 1/μ; after a heavy weighing, in proportion to mass."""
+    sup = adaptive_supervisor
+    sup.grip_memory.reset()
+    est, grasp = _cylinder(), _grasp()
+    nominal = sup._grip_force(est, grasp)
+    sup.grip_memory.slipped("metal")
+    slipped = sup._grip_force(est, grasp)
+    assert slipped == pytest.approx(2.0 * nominal, rel=0.15)
+    sup.grip_memory.weighed("metal", sup._mass(est), 1.5 * sup._mass(est))
+    heavier = sup._grip_force(est, grasp)
+    assert heavier > slipped
+    # Another material is sized from the catalog still.
+    assert sup._grip_force(_cylinder("wood"), grasp) == pytest.approx(
+        Supervisor(
+            sup.scenario, sup.perception, config=SupervisorConfig(adapt_grip=False)
+        )._grip_force(_cylinder("wood"), grasp)
+    )
+    sup.grip_memory.reset()
+    assert sup._grip_force(est, grasp) == nominal
+
+
+def test_adapt_grip_must_be_a_bool():
+    with pytest.raises(ConfigError, match="adapt_grip"):
+        SupervisorConfig(adapt_grip=np.bool_(True))  # type: ignore[arg-type]
+
+
+def test_a_weighing_after_slips_keeps_the_demand_the_slips_showed():
+    """Two slips (friction 0.25, demand 4×), then weighed 2× heavier: friction 0.5, demand 4×.
+
+    Weighed 5× heavier, the mass explains more than the slips: friction back to the catalog's.
+    """
+    memory = GripMemory(GripMemoryConfig(mass_weight=1.0, mass_scale_range=(0.3, 10.0)))
+    memory.slipped("metal")
+    memory.slipped("metal")
+    memory.weighed("metal", 0.5, 1.0)
+    assert memory.friction_scale("metal") == pytest.approx(0.5)
+    assert memory.mass_scale("metal") / memory.friction_scale("metal") == pytest.approx(4.0)
+    memory.weighed("metal", 0.5, 2.5)
+    assert memory.friction_scale("metal") == 1.0
+    assert memory.mass_scale("metal") == pytest.approx(5.0)
