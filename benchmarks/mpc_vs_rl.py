@@ -260,6 +260,12 @@ def main(argv: list[str] | None = None) -> dict[str, Any]:
     parser.add_argument(
         "--adapt", action="store_true", help="also each method with online grip adaptation"
     )
+    parser.add_argument(
+        "--methods",
+        default=None,
+        help="comma-separated subset of mpc, mpc+rl, mpc+adapt, mpc+rl+adapt (overrides "
+        "--no-rl and --adapt)",
+    )
     parser.add_argument("--baseline", action="append", default=[], help="NAME=ZIP (SB3 model)")
     parser.add_argument("--curves", default=None, help="a training run folder to plot")
     parser.add_argument("--out", default="runs/bench_mpc_vs_rl")
@@ -282,6 +288,13 @@ def main(argv: list[str] | None = None) -> dict[str, Any]:
         methods.append(("mpc+rl", args.policy))
     if args.adapt:
         methods += [(f"{m}+adapt", spec) for m, spec in methods]
+    if args.methods:
+        known = {"mpc": None, "mpc+rl": args.policy, "mpc+adapt": None, "mpc+rl+adapt": args.policy}
+        wanted = args.methods.split(",")
+        unknown = [m for m in wanted if m not in known]
+        if unknown:
+            parser.error(f"unknown method(s) {', '.join(unknown)}; from {', '.join(known)}")
+        methods = [(m, known[m]) for m in wanted]
     for b in args.baseline:
         name, _, path = b.partition("=")
         methods.append((name, path))

@@ -233,6 +233,8 @@ class SupervisorConfig:
         place_clearance: Height of the object's bottom above the bin floor at release [m].
         above_bin: Height of the TCP above the bin's rim before lowering [m].
         view_settle: Time to let objects settle before a verification image [s].
+        place_contact_force: Change of the wrist force [N] that stops the lowering into a bin
+            (the object has touched down); the hand opens there.
         tcp_speed_max: Largest TCP speed of joint moves [m/s] (libfranka's is 1.7 m/s; a held
             object swings less at lower speed).
         episode_time: Time limit of one episode [s] (None: the scenario's).
@@ -261,6 +263,7 @@ class SupervisorConfig:
     place_clearance: float = 0.02  # [m]
     above_bin: float = 0.12  # [m]
     view_settle: float = 0.3  # [s]
+    place_contact_force: float = 4.0  # [N]
     tcp_speed_max: float = 0.8  # [m/s]
     episode_time: float | None = None  # [s]
     adapt_grip: bool = False
@@ -280,6 +283,7 @@ class SupervisorConfig:
             "transport_accel",
             "tcp_speed_max",
             "grasp_force_floor",
+            "place_contact_force",
         )
         # as_float/as_int: a wrong type (a string, a bool) is a ConfigError too, not a TypeError.
         for name in positive:
@@ -1596,10 +1600,40 @@ class Supervisor:
 
     # ------------------------------------------------------------------ phase 4
     def _release(self) -> Step[None]:
-        """Lower into the bin, open, retreat; verification waits for the next overhead frame."""
+        """Lower into the bin, open, retreat; verification waits for the next overhead frame.
+
+        The lowering is guarded by the wrist F/T sensor: when the force on the hand departs
+        from the held load by more than ``place_contact_force`` (the object has met the floor,
+        another object or a wall before its planned height: it slid in the hand, or the bin's
+        contents are higher than seen), the arm holds where it is and the hand opens there.
+        Unguarded, the arm pressed on to its goal: a worn arm lowering a heavy plastic box
+        that had slid 2 cm in the grip crushed it against the bin floor with 116 N.
+        """
         io = self._io
         assert io is not None
-        yield from self._line(self._last_place, self.config.lift_speed, tolerance=0.004)
+        s = io.sensors()
+        load = np.array(s.wrist_force, dtype=np.float64) if s.ft_valid else None
+        line = self._line_from_here(self._last_place, self.config.lift_speed)
+        arrived = self._arrival(line, 0.004)
+        touched: list[float] = []
+
+        def done() -> bool:
+            r = io.sensors()
+            if load is not None and r.ft_valid:
+                change = float(np.linalg.norm(np.asarray(r.wrist_force) - load))
+                if change > self.config.place_contact_force:
+                    touched.append(change)
+                    return True
+            return arrived()
+
+        self.arm.set_target(line, min(self._speed(), 1.0))
+        yield from self._advance(line.duration + 1.5, done)
+        if touched:
+            s = io.sensors()
+            here = self.arm.mpc.tcp_pose(s.q, s.gripper_width)
+            self.arm.set_target(PoseTarget(position=here.translation, rotation=here.rotation))
+            left = float(np.linalg.norm(here.translation - self._last_place[:3, 3]))
+            self._event("place_contact", force=touched[0], above_goal=left)
         # Open only a centimetre wider than the object: the bin's walls are close.
         width = min(io.sensors().gripper_width + 0.01, self.limits.gripper_width_max)
         self._set_grip(GripperCommand(width=width, force=20.0, speed=0.1))
