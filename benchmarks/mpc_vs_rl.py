@@ -249,8 +249,9 @@ def curves(run_dir: Path, out: Path) -> dict[str, Any]:
     return series
 
 
-def main(argv: list[str] | None = None) -> dict[str, Any]:
-    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+def build_parser(parser: argparse.ArgumentParser | None = None) -> argparse.ArgumentParser:
+    """The benchmark's options (shared with ``adaptarm bench``)."""
+    parser = parser or argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--quick", action="store_true", help="1 seed, 3 disturbances")
     parser.add_argument("--seeds", type=int, default=5, help="held-out seeds per object")
     parser.add_argument("--disturbances", default=",".join(DISTURBANCE_NAMES))
@@ -269,7 +270,17 @@ def main(argv: list[str] | None = None) -> dict[str, Any]:
     parser.add_argument("--baseline", action="append", default=[], help="NAME=ZIP (SB3 model)")
     parser.add_argument("--curves", default=None, help="a training run folder to plot")
     parser.add_argument("--out", default="runs/bench_mpc_vs_rl")
-    args = parser.parse_args(argv)
+    return parser
+
+
+def main(argv: list[str] | None = None) -> dict[str, Any]:
+    """Parse ``argv`` and run the benchmark."""
+    parser = build_parser()
+    return run(parser.parse_args(argv), parser)
+
+
+def run(args: argparse.Namespace, parser: argparse.ArgumentParser) -> dict[str, Any]:
+    """Play every method on the same episodes; print and write the results."""
     names = args.disturbances.split(",")
     seeds = args.seeds
     if args.quick:

@@ -235,6 +235,10 @@ class SupervisorConfig:
         view_settle: Time to let objects settle before a verification image [s].
         place_contact_force: Change of the wrist force [N] that stops the lowering into a bin
             (the object has touched down); the hand opens there.
+        place_slow_height: Height above the place pose [m] from which the lowering slows to a
+            quarter of ``lift_speed``.
+        descent_contact_force: Change of the wrist force [N] that stops the open hand's
+            descent to a grasp (it met the object or the table: the grasp is retried).
         tcp_speed_max: Largest TCP speed of joint moves [m/s] (libfranka's is 1.7 m/s; a held
             object swings less at lower speed).
         episode_time: Time limit of one episode [s] (None: the scenario's).
@@ -263,7 +267,9 @@ class SupervisorConfig:
     place_clearance: float = 0.02  # [m]
     above_bin: float = 0.12  # [m]
     view_settle: float = 0.3  # [s]
-    place_contact_force: float = 4.0  # [N]
+    place_contact_force: float = 2.0  # [N]
+    place_slow_height: float = 0.05  # [m]
+    descent_contact_force: float = 5.0  # [N]
     tcp_speed_max: float = 0.8  # [m/s]
     episode_time: float | None = None  # [s]
     adapt_grip: bool = False
@@ -284,11 +290,18 @@ class SupervisorConfig:
             "tcp_speed_max",
             "grasp_force_floor",
             "place_contact_force",
+            "descent_contact_force",
         )
         # as_float/as_int: a wrong type (a string, a bool) is a ConfigError too, not a TypeError.
         for name in positive:
             as_float(getattr(self, name), field=name, positive=True)
-        for name in ("perception_delay", "moved_threshold", "place_clearance", "above_bin"):
+        for name in (
+            "perception_delay",
+            "moved_threshold",
+            "place_clearance",
+            "above_bin",
+            "place_slow_height",
+        ):
             as_float(getattr(self, name), field=name, lo=0.0)
         as_float(self.view_settle, field="view_settle", lo=0.0)
         if self.episode_time is not None:
@@ -545,6 +558,8 @@ class Supervisor:
         self._put_back: Grasp | None = None
         #: Lifts of the object in hand that it slipped out of (each doubles the next squeeze).
         self._lift_slips = 0
+        #: Force change [N] that stopped the last descent to a grasp, or None.
+        self._descent_contact: float | None = None
         self._neighbours: list[Neighbour] = []
         self._q_lo = np.asarray(self.limits.q_min)
         self._q_hi = np.asarray(self.limits.q_max)
@@ -1164,6 +1179,15 @@ class Supervisor:
         else:
             self._event("grasp_failed", stage="descent", reason="the object kept moving")
             return None
+        if self._descent_contact is not None:
+            # The open hand met something on the way down (the object is not where it was
+            # seen, or a finger landed on it): pressing on would crush it. Back up; the retry
+            # looks again.
+            self._event(
+                "grasp_failed", stage="descent", reason="contact", force=self._descent_contact
+            )
+            yield from self._line(grasp.T_pregrasp, self.config.lift_speed, tolerance=0.01)
+            return None
         force = self._grip_force(est, grasp)
         # An object that slipped out on a lift has less friction than the catalog says: each
         # such slip doubles the squeeze, kept within 80 % of the crush limit. With the grip
@@ -1234,7 +1258,20 @@ class Supervisor:
         assert io is not None
         line = self._line_from_here(grasp.T_grasp, self.config.descent_speed)
         self.arm.set_target(line, min(self._speed(), 1.0))
-        arrived = self._arrival(line, 0.002)
+        reached = self._arrival(line, 0.002)
+        self._descent_contact = None
+        touch = self._touch_watch(0.1, self.config.descent_contact_force)
+
+        def arrived() -> bool:
+            force = touch()
+            if force is not None:
+                self._descent_contact = force
+                s = io.sensors()
+                here = self.arm.mpc.tcp_pose(s.q, s.gripper_width)
+                self.arm.set_target(PoseTarget(position=here.translation, rotation=here.rotation))
+                return True
+            return reached()
+
         height = object_height(est.shape, est.size, est.lying)
         watch_above = float(est.position[2]) + 0.5 * height + PAD_HALF_HEIGHT  # TCP height [m]
         end = io.time + line.duration + 1.5
@@ -1606,40 +1643,75 @@ class Supervisor:
         from the held load by more than ``place_contact_force`` (the object has met the floor,
         another object or a wall before its planned height: it slid in the hand, or the bin's
         contents are higher than seen), the arm holds where it is and the hand opens there.
-        Unguarded, the arm pressed on to its goal: a worn arm lowering a heavy plastic box
-        that had slid 2 cm in the grip crushed it against the bin floor with 116 N.
+        The last ``place_slow_height`` goes at a quarter of the lowering speed, so that the arm
+        stops within a millimetre or two of the touch. Unguarded and at full speed, the arm
+        pressed on to its goal: a worn arm lowering a heavy plastic box that had slid 4 cm in
+        the grip crushed it against the bin floor with 116 N (its limit is 60 N).
         """
         io = self._io
         assert io is not None
-        s = io.sensors()
-        load = np.array(s.wrist_force, dtype=np.float64) if s.ft_valid else None
-        line = self._line_from_here(self._last_place, self.config.lift_speed)
-        arrived = self._arrival(line, 0.004)
-        touched: list[float] = []
-
-        def done() -> bool:
-            r = io.sensors()
-            if load is not None and r.ft_valid:
-                change = float(np.linalg.norm(np.asarray(r.wrist_force) - load))
-                if change > self.config.place_contact_force:
-                    touched.append(change)
-                    return True
-            return arrived()
-
-        self.arm.set_target(line, min(self._speed(), 1.0))
-        yield from self._advance(line.duration + 1.5, done)
-        if touched:
+        T_slow = self._last_place.copy()
+        T_slow[2, 3] += self.config.place_slow_height
+        fast = self.config.lift_speed
+        touched = yield from self._lower_guarded(T_slow, fast, settle=0.1)
+        if touched is None:
+            touched = yield from self._lower_guarded(self._last_place, 0.25 * fast, settle=0.05)
+        if touched is not None:
             s = io.sensors()
             here = self.arm.mpc.tcp_pose(s.q, s.gripper_width)
             self.arm.set_target(PoseTarget(position=here.translation, rotation=here.rotation))
             left = float(np.linalg.norm(here.translation - self._last_place[:3, 3]))
-            self._event("place_contact", force=touched[0], above_goal=left)
+            self._event("place_contact", force=touched, above_goal=left)
         # Open only a centimetre wider than the object: the bin's walls are close.
         width = min(io.sensors().gripper_width + 0.01, self.limits.gripper_width_max)
         self._set_grip(GripperCommand(width=width, force=20.0, speed=0.1))
         self._held_crush = math.inf
         yield from self._advance(0.5, lambda: io.sensors().gripper_width > width - 0.002)
         yield from self._retreat_open()
+
+    def _touch_watch(self, settle: float, threshold: float) -> Callable[[], float | None]:
+        """A check for `_advance`: the wrist force change [N] once it shows a touch, else None.
+
+        The load is read ``settle`` [s] after this call (the end of a path leaves the F/T
+        reading swinging by ±10 N for ~30 ms); a touch is a change of more than ``threshold``
+        [N] from it lasting 10 ms, so that one noisy sample does not stop the arm.
+        """
+        io = self._io
+        assert io is not None
+        settle_until = io.time + settle
+        load: list[FloatArray] = []
+        over = [0]
+
+        def touched() -> float | None:
+            r = io.sensors()
+            if not r.ft_valid or io.time < settle_until:
+                return None
+            f = np.asarray(r.wrist_force, dtype=np.float64)
+            if not load:
+                load.append(f.copy())
+            change = float(np.linalg.norm(f - load[0]))
+            over[0] = over[0] + 1 if change > threshold else 0
+            return change if over[0] * io.timestep >= 0.01 else None
+
+        return touched
+
+    def _lower_guarded(self, goal_T: FloatArray, speed: float, settle: float) -> Step[float | None]:
+        """A straight line to ``goal_T`` that stops on touch; returns the force change or None."""
+        line = self._line_from_here(goal_T, speed)
+        arrived = self._arrival(line, 0.004)
+        touch = self._touch_watch(settle, self.config.place_contact_force)
+        touched: list[float] = []
+
+        def done() -> bool:
+            force = touch()
+            if force is not None:
+                touched.append(force)
+                return True
+            return arrived()
+
+        self.arm.set_target(line, min(self._speed(), 1.0))
+        yield from self._advance(line.duration + 1.5, done)
+        return touched[0] if touched else None
 
     def _retreat_open(self) -> Step[None]:
         """Open the hand and move straight up 10 cm."""

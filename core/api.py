@@ -723,6 +723,10 @@ class Session:
             self.events.close()
         if self._records is not None:
             self._records.close()
+        # Hand the frozen objects back to the collector: left in the permanent generation,
+        # the planner's OMPL objects outlived the interpreter and nanobind printed ~50 lines
+        # of "leaked instance" warnings at every exit.
+        gc.unfreeze()
 
 
 class _Recorder:

@@ -190,6 +190,13 @@ def _cmd_run(args: argparse.Namespace) -> int:
     return 0
 
 
+def _cmd_bench(args: argparse.Namespace) -> int:
+    from adaptarm.benchmarks.mpc_vs_rl import run
+
+    run(args, args.parser)
+    return 0
+
+
 def _cmd_train(args: argparse.Namespace) -> int:
     from adaptarm.policies.train import run_from_args
 
@@ -239,6 +246,11 @@ def build_parser() -> argparse.ArgumentParser:
     p = sub.add_parser("train", help="train the residual SAC policy (TensorBoard, checkpoints)")
     build_train_parser(p)
     p.set_defaults(func=_cmd_train)
+    from adaptarm.benchmarks.mpc_vs_rl import build_parser as build_bench_parser
+
+    p = sub.add_parser("bench", help="MPC alone against MPC + residual (and adaptation)")
+    build_bench_parser(p)
+    p.set_defaults(func=_cmd_bench, parser=p)
     return parser
 
 

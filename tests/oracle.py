@@ -50,8 +50,10 @@ class OracleVerdict:
 class OraclePerception:
     """Reads object poses and classes from the world; skips objects in bins or held."""
 
-    def __init__(self, world: World) -> None:
+    def __init__(self, world: World, bias: tuple[float, float, float] = (0.0, 0.0, 0.0)) -> None:
         self.world = world
+        #: Added to every perceived position [m] (a calibration error, for tests).
+        self.bias = np.asarray(bias, dtype=np.float64)
 
     def reset(self) -> None:
         """Nothing to forget."""
@@ -79,7 +81,7 @@ class OraclePerception:
                     shape=spec.shape,
                     material=spec.material,
                     lying=spec.lying,
-                    position=state.position.copy(),
+                    position=state.position + self.bias,
                     yaw=yaw,
                     size=tuple(spec.size),
                 )

@@ -29,6 +29,8 @@ def _cli(*args: str) -> subprocess.CompletedProcess[str]:
         (("run", "--controller", "pid"), "invalid choice"),
         (("demo", "--scenario", "/no/such/file.toml"), "file"),
         (("frobnicate",), "invalid choice"),
+        (("bench", "--methods", "mpc,pid"), "unknown method(s) pid"),
+        (("bench", "--disturbances", "earthquake", "--out", "unused"), "unknown disturbance"),
     ],
 )
 def test_user_errors_print_one_line_and_exit_2(args, message):
@@ -55,5 +57,5 @@ def test_help_names_every_command(capsys):
         main(["--help"])
     assert info.value.code == 0
     out = capsys.readouterr().out
-    for command in ("run", "demo", "scenarios"):
+    for command in ("run", "demo", "scenarios", "train", "bench"):
         assert command in out

@@ -8,6 +8,7 @@ test_run.py.
 from __future__ import annotations
 
 import json
+from pathlib import Path
 
 import pytest
 from oracle import OraclePerception
@@ -160,3 +161,37 @@ def test_reaction_to_a_push_is_within_100_ms(tmp_path):
     assert result.reactions >= 1, "the push was never corrected for"
     assert result.reaction_latency_ms["p99"] <= 100.0
     assert result.episodes_detail[0].delivered == 1
+
+
+def test_a_hand_landing_on_its_object_backs_up_instead_of_pressing(tmp_path):
+    """Perception 3 cm off in x and y puts a finger on the block's top.
+
+    The wrist F/T guard stops the descent (``grasp_failed``, reason ``contact``) and the arm
+    backs up: no joint limit is pressed against (before the guard, such an episode under the
+    camera-bias disturbance counted 32 613 position violations) and the block is not crushed.
+    """
+    scenario = load_scenario(Path(__file__).parent / "scenarios" / "tiny.toml")
+    events = []
+    world = World(scenario, seed=0)
+    try:
+        world.reset(seed=0, episode=0)
+        sup = Supervisor(
+            scenario,
+            OraclePerception(world, bias=(0.03, 0.03, 0.0)),
+            config=SupervisorConfig(episode_time=8.0, max_attempts=1),
+            on_event=events.append,
+        )
+        gen = sup.episode(world, 0)
+        try:
+            while True:
+                next(gen)
+        except StopIteration:
+            pass
+        contacts = [
+            e for e in events if e["event"] == "grasp_failed" and e.get("reason") == "contact"
+        ]
+        assert contacts, [e["event"] for e in events]
+        assert sup.safety.report.total == 0, sup.safety.report.counts
+        assert not world.truth()[0].damaged
+    finally:
+        world.close()
