@@ -336,8 +336,8 @@ class Session:
                 from adaptarm.policies.residual import load_default_policy
             except ImportError as err:
                 raise ConfigError(
-                    "the mpc+rl controller needs the trained residual policy, which this "
-                    "version does not ship yet",
+                    "the mpc+rl controller needs the policies package (torch and "
+                    "stable-baselines3)",
                     field="controller",
                     value=controller,
                     allowed="mpc",
