@@ -1,10 +1,12 @@
 """Autonomy targets: success per scenario over seeded episodes the tests do not use.
 
 Run: ``.venv/bin/python benchmarks/autonomy.py [--episodes 50] [--scenarios default,moving,...]
-[--out runs/bench_autonomy]``. Prints JSON then a table against the issue's targets
-(MPC alone, no learning): default ≥ 98 % delivered, moving ≥ 95 %, cluttered ≥ 95 %, dim-light
-≥ 90 % delivered or correctly reported, infeasible 100 % of bad objects reported; 0 crushed, 0
-safety violations everywhere; real-time factor ≥ 1 with the cameras on.
+[--out runs/bench_autonomy] [--first K]`` (``--first`` starts at seed 1000 + K, so that two
+processes can share a run: ``--episodes 25`` and ``--episodes 25 --first 25``). Prints JSON
+then a table against the issue's targets (MPC alone, no learning): default ≥ 98 % delivered,
+moving ≥ 95 %, cluttered ≥ 95 %, dim-light ≥ 90 % delivered or correctly reported, infeasible
+100 % of bad objects reported; 0 crushed, 0 safety violations everywhere; real-time factor ≥ 1
+with the cameras on.
 """
 
 from __future__ import annotations
@@ -34,6 +36,12 @@ def main(argv: list[str] | None = None) -> dict[str, Any]:
     parser.add_argument("--episodes", type=int, default=50)
     parser.add_argument("--scenarios", default=",".join(TARGETS))
     parser.add_argument("--out", default="runs/bench_autonomy")
+    parser.add_argument(
+        "--first",
+        type=int,
+        default=0,
+        help="index of the first episode (seed 1000 + first): splits a run over processes",
+    )
     args = parser.parse_args(argv)
     results: dict[str, Any] = {}
     rows: list[list[object]] = [
@@ -53,7 +61,8 @@ def main(argv: list[str] | None = None) -> dict[str, Any]:
         ]
     ]
     for name in args.scenarios.split(","):
-        r = run(name, episodes=args.episodes, seed=SEED_BASE, out=Path(args.out) / name)
+        seed = SEED_BASE + args.first
+        r = run(name, episodes=args.episodes, seed=seed, out=Path(args.out) / name)
         m = r.to_dict()
         target = TARGETS.get(name, math.nan)
         ok = (
@@ -87,6 +96,7 @@ def main(argv: list[str] | None = None) -> dict[str, Any]:
         "benchmark": "autonomy",
         "episodes": args.episodes,
         "seed_base": SEED_BASE,
+        "first_seed": SEED_BASE + args.first,
         "scenarios": results,
         "machine": machine(),
     }
