@@ -1672,26 +1672,38 @@ class Supervisor:
     def _touch_watch(self, settle: float, threshold: float) -> Callable[[], float | None]:
         """A check for `_advance`: the wrist force change [N] once it shows a touch, else None.
 
-        The load is read ``settle`` [s] after this call (the end of a path leaves the F/T
-        reading swinging by ±10 N for ~30 ms); a touch is a change of more than ``threshold``
-        [N] from it lasting 10 ms, so that one noisy sample does not stop the arm.
+        The end of a path leaves the F/T reading swinging by ±10 N for ~30 ms, so the held
+        load is the mean of the first 10 ms of readings from ``settle`` [s] after this call.
+        From then on the mean of the last 10 ms is compared with it: a touch is a difference of
+        more than ``threshold`` [N], or six standard errors of that difference where the
+        readings of the first window are noisier (injected F/T noise of 3 N per axis stopped
+        a descent and a lowering 19 cm above the bin with the fixed threshold).
         """
         io = self._io
         assert io is not None
         settle_until = io.time + settle
+        window = max(round(0.01 / io.timestep), 1)
         load: list[FloatArray] = []
-        over = [0]
+        limit: list[float] = []
+        recent: deque[FloatArray] = deque(maxlen=window)
 
         def touched() -> float | None:
             r = io.sensors()
             if not r.ft_valid or io.time < settle_until:
                 return None
-            f = np.asarray(r.wrist_force, dtype=np.float64)
+            recent.append(np.asarray(r.wrist_force, dtype=np.float64))
+            if len(recent) < window:
+                return None
+            mean = np.mean(recent, axis=0)
             if not load:
-                load.append(f.copy())
-            change = float(np.linalg.norm(f - load[0]))
-            over[0] = over[0] + 1 if change > threshold else 0
-            return change if over[0] * io.timestep >= 0.01 else None
+                load.append(mean)
+                # Six standard errors of the difference of two window means: a noisy sensor
+                # raises the threshold instead of stopping the arm on noise.
+                spread = float(np.linalg.norm(np.std(recent, axis=0)))
+                limit.append(max(threshold, 6.0 * spread * math.sqrt(2.0 / window)))
+                return None
+            change = float(np.linalg.norm(mean - load[0]))
+            return change if change > limit[0] else None
 
         return touched
 

@@ -195,3 +195,22 @@ def test_a_hand_landing_on_its_object_backs_up_instead_of_pressing(tmp_path):
         assert not world.truth()[0].damaged
     finally:
         world.close()
+
+
+def test_a_noisy_wrist_sensor_does_not_stop_the_guarded_moves(tmp_path):
+    """F/T noise of 3 N per axis (3× the fault suite's default) raises the touch threshold.
+
+    With a fixed threshold this noise stopped the descent once and the lowering 19 cm above
+    the bin; now neither stops early and the block is delivered.
+    """
+    text = (Path(__file__).parent / "scenarios" / "tiny.toml").read_text()
+    text += '\n[[faults]]\nkind = "ft_noise"\nmagnitude = 3.0\nstart = 0.0\n'
+    path = tmp_path / "noisy.toml"
+    path.write_text(text)
+    out = tmp_path / "out"
+    result = run(path, episodes=1, seed=0, out=out, perception_factory=OraclePerception)
+    assert result.episodes_detail[0].delivered == 1
+    events = read_events(out / "events.jsonl")
+    assert not [e for e in events if e.get("event") == "place_contact"]
+    assert not [e for e in events if e.get("reason") == "contact"]
+    assert result.safety_violations == 0 and result.damaged_objects == 0
