@@ -35,6 +35,7 @@ from dataclasses import dataclass
 import numpy as np
 import numpy.typing as npt
 
+from adaptarm._schema import as_bool, as_float
 from adaptarm.errors import ConfigError
 
 FloatArray = npt.NDArray[np.float64]
@@ -60,10 +61,7 @@ class GainAdaptationConfig:
     gain_max: float = 1.6
 
     def __post_init__(self) -> None:
-        if not isinstance(self.enabled, bool):
-            raise ConfigError(
-                "must be true or false", field="enabled", value=self.enabled, allowed="bool"
-            )
+        as_bool(self.enabled, field="enabled")
         for name in ("time_constant", "torque_floor"):
             value = getattr(self, name)
             if not (isinstance(value, int | float) and math.isfinite(value) and value > 0):
@@ -154,21 +152,9 @@ class GripMemoryConfig:
     regrip_ratio: float = 1.15
 
     def __post_init__(self) -> None:
-        if not isinstance(self.enabled, bool):
-            raise ConfigError(
-                "must be true or false", field="enabled", value=self.enabled, allowed="bool"
-            )
-        for name, lo, hi, lo_open in (
-            ("slip_factor", 0.0, 1.0, True),
-            ("min_friction_scale", 0.0, 1.0, True),
-            ("mass_weight", 0.0, 1.0, True),
-        ):
-            value = getattr(self, name)
-            ok = isinstance(value, int | float) and math.isfinite(value)
-            if not ok or not (lo < value <= hi if lo_open else lo <= value <= hi):
-                raise ConfigError(
-                    "out of range", field=name, value=value, allowed=f"({lo:g}, {hi:g}]"
-                )
+        as_bool(self.enabled, field="enabled")
+        for name in ("slip_factor", "min_friction_scale", "mass_weight"):
+            as_float(getattr(self, name), field=name, positive=True, hi=1.0)
         if self.slip_factor == 1.0:
             raise ConfigError(
                 "a slip must lower the estimate", field="slip_factor", value=1.0, allowed="(0, 1)"
@@ -181,11 +167,7 @@ class GripMemoryConfig:
                 value=self.mass_scale_range,
                 allowed="0 < low ≤ 1 ≤ high ≤ 10",
             )
-        if not (
-            isinstance(self.regrip_ratio, int | float)
-            and math.isfinite(self.regrip_ratio)
-            and self.regrip_ratio > 1.0
-        ):
+        if as_float(self.regrip_ratio, field="regrip_ratio", lo=1.0) == 1.0:
             raise ConfigError(
                 "must be > 1", field="regrip_ratio", value=self.regrip_ratio, allowed="> 1"
             )

@@ -42,7 +42,7 @@ import numpy as np
 import numpy.typing as npt
 import pinocchio as pin
 
-from adaptarm._schema import as_float, as_int
+from adaptarm._schema import as_bool, as_float, as_int
 from adaptarm.controller.adaptation import GripMemory, GripMemoryConfig
 from adaptarm.controller.arm import ArmController
 from adaptarm.controller.cartesian import LinearMove
@@ -275,10 +275,7 @@ class SupervisorConfig:
     adapt_grip: bool = False
 
     def __post_init__(self) -> None:
-        if not isinstance(self.adapt_grip, bool):
-            raise ConfigError(
-                "must be true or false", field="adapt_grip", value=self.adapt_grip, allowed="bool"
-            )
+        as_bool(self.adapt_grip, field="adapt_grip")
         positive = (
             "decision_period",
             "perception_period",
@@ -1195,13 +1192,11 @@ class Supervisor:
         # the squeeze through the grip model (and is remembered for the next object).
         memory = self.grip_memory
         boost = 1.0 if memory.config.enabled else 2.0**self._lift_slips
-        lowered = self._lift_slips or memory.friction_scale(est.material) < 1.0
-        cap = 0.8 * self._held_crush if lowered else self._held_crush
         force = float(
             np.clip(
                 boost * force + self._residual.grip_force,
                 self.config.grasp_force_floor,
-                min(cap, self.limits.gripper_force_max),
+                self._squeeze_cap(est),
             )
         )
         self._outcome.grip_forces.append((force, self._held_crush))
@@ -1266,9 +1261,7 @@ class Supervisor:
             force = touch()
             if force is not None:
                 self._descent_contact = force
-                s = io.sensors()
-                here = self.arm.mpc.tcp_pose(s.q, s.gripper_width)
-                self.arm.set_target(PoseTarget(position=here.translation, rotation=here.rotation))
+                self._hold_here()
                 return True
             return reached()
 
@@ -1307,6 +1300,26 @@ class Supervisor:
             yield from self._advance(period, arrived)
         return est, None
 
+    def _squeeze_cap(self, est: Any) -> float:
+        """The largest squeeze for the held object [N]: its crush limit and the hand's limit.
+
+        Once a slip has shown less friction than the catalog's (this object's, or its
+        material's in the grip memory), only 80 % of the crush limit: the squeeze is then
+        larger than planned and its margin to the limit smaller.
+        """
+        lowered = self._lift_slips or self.grip_memory.friction_scale(est.material) < 1.0
+        cap = 0.8 * self._held_crush if lowered else self._held_crush
+        return float(min(cap, self.limits.gripper_force_max))
+
+    def _hold_here(self) -> pin.SE3:
+        """Hold the TCP where it is now (the MPC keeps it there); returns that pose."""
+        io = self._io
+        assert io is not None
+        s = io.sensors()
+        here = self.arm.mpc.tcp_pose(s.q, s.gripper_width)
+        self.arm.set_target(PoseTarget(position=here.translation, rotation=here.rotation))
+        return here
+
     def _regrip(self, est: Any, grasp: Grasp, force: float, payload: float) -> Step[float]:
         """Learn from a weighing; squeeze harder now if the object is heavier than expected.
 
@@ -1320,14 +1333,8 @@ class Supervisor:
             math.isfinite(payload) and payload > self.grip_memory.config.regrip_ratio * expected
         ):
             return force
-        lowered = self._lift_slips or self.grip_memory.friction_scale(est.material) < 1.0
-        cap = 0.8 * self._held_crush if lowered else self._held_crush
         needed = float(
-            min(
-                self._grip_force(est, grasp) + self._residual.grip_force,
-                cap,
-                self.limits.gripper_force_max,
-            )
+            min(self._grip_force(est, grasp) + self._residual.grip_force, self._squeeze_cap(est))
         )
         if needed <= force:
             return force
@@ -1657,9 +1664,7 @@ class Supervisor:
         if touched is None:
             touched = yield from self._lower_guarded(self._last_place, 0.25 * fast, settle=0.05)
         if touched is not None:
-            s = io.sensors()
-            here = self.arm.mpc.tcp_pose(s.q, s.gripper_width)
-            self.arm.set_target(PoseTarget(position=here.translation, rotation=here.rotation))
+            here = self._hold_here()
             left = float(np.linalg.norm(here.translation - self._last_place[:3, 3]))
             self._event("place_contact", force=touched, above_goal=left)
         # Open only a centimetre wider than the object: the bin's walls are close.

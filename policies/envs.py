@@ -36,6 +36,7 @@ import gymnasium as gym
 import numpy as np
 import numpy.typing as npt
 
+from adaptarm._schema import as_bool
 from adaptarm.controller.supervisor import (
     DecisionPoint,
     EpisodeGenerator,
@@ -162,10 +163,7 @@ class EnvConfig:
     adapt_grip: bool = False
 
     def __post_init__(self) -> None:
-        if not isinstance(self.adapt_grip, bool):
-            raise ConfigError(
-                "must be true or false", field="adapt_grip", value=self.adapt_grip, allowed="bool"
-            )
+        as_bool(self.adapt_grip, field="adapt_grip")
         for name in ("episode_time", "decision_period", "goal_threshold"):
             value = getattr(self, name)
             if not (isinstance(value, int | float) and math.isfinite(value) and value > 0):
