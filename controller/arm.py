@@ -207,7 +207,7 @@ class ArmController:
         Raises:
             SimulationError: If the measured state is not finite (no command is computed).
         """
-        if not (np.all(np.isfinite(q)) and np.all(np.isfinite(v))):
+        if not (np.isfinite(q).all() and np.isfinite(v).all()):
             raise SimulationError(
                 "measured joint state is not finite", time=t, reason="nonfinite_state"
             )

@@ -42,7 +42,7 @@ class ImpedanceConfig:
     def __post_init__(self) -> None:
         for name in ("kp", "kd"):
             arr = np.array(getattr(self, name), dtype=np.float64)
-            if arr.shape != (7,) or not np.all(np.isfinite(arr)) or np.any(arr < 0):
+            if arr.shape != (7,) or not np.isfinite(arr).all() or np.any(arr < 0):
                 raise ConfigError(
                     "must be 7 finite gains ≥ 0", field=name, value=arr, allowed="≥ 0"
                 )

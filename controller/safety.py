@@ -298,9 +298,9 @@ class SafetyMonitor:
         self, kind: str, t: float, source: str, x: FloatArray, limit: FloatArray
     ) -> int:
         ratio = np.abs(x) / limit
-        j = int(np.argmax(ratio))
-        if ratio[j] <= self._scale:
+        if ratio.max() <= self._scale:  # the common case: no argmax, no message
             return 0
+        j = int(np.argmax(ratio))
         unit = _UNITS[kind]
         value = float(x[j])
         self._record(
@@ -317,7 +317,7 @@ class SafetyMonitor:
 
     def _finite(self, t: float, source: str, **signals: FloatArray | None) -> bool:
         for name, x in signals.items():
-            if x is not None and not np.all(np.isfinite(x)):
+            if x is not None and not np.isfinite(x).all():
                 self._record(
                     "nonfinite",
                     t,
@@ -380,6 +380,8 @@ class SafetyMonitor:
         p = self._data.oMf[self._tcp_frame].translation
         ws = self.config.workspace
         radius = math.hypot(float(p[0]), float(p[1]))
+        if radius <= ws.radius and (p >= ws.lo).all() and (p <= ws.hi).all():
+            return n
         outside = [
             f"{axis} {'≥' if bound == 'lo' else '≤'} {lim:.3f} m"
             for axis, x, lo, hi in zip("xyz", p, ws.lo, ws.hi, strict=True)

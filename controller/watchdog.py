@@ -294,7 +294,7 @@ class Watchdog:
         """
         cfg = self.config
         changes: dict[str, Any] = {}
-        if not (np.all(np.isfinite(s.q)) and np.all(np.isfinite(s.v))):
+        if not (np.isfinite(s.q).all() and np.isfinite(s.v).all()):
             self._bad_joints += 1
             self._flag("joints", "W_JOINTS_NONFINITE")
             if self._last_s is None or self._bad_joints > cfg.max_bad_joint_readings:
@@ -384,9 +384,9 @@ class Watchdog:
         st = self._streams.setdefault(stream, _Stream())
         prefix = "W_" + stream.upper()
         code: str | None = None
-        if not np.all(np.isfinite(x)):
+        if not np.isfinite(x).all():
             code = prefix + "_NONFINITE"
-        elif np.any(np.abs(x) > hi) or (low is not None and np.any(x < low)):
+        elif (np.abs(x) > hi).any() or (low is not None and np.any(x < low)):
             code = prefix + "_RANGE"
         elif fresh:
             same = st.last_value is not None and np.array_equal(x, st.last_value)
@@ -543,7 +543,7 @@ class Watchdog:
             SafeStop: ``max_bad_commands`` invalid commands in a row.
         """
         tau = np.asarray(tau, dtype=np.float64)
-        ok = tau.shape == (7,) and bool(np.all(np.isfinite(tau)))
+        ok = tau.shape == (7,) and bool(np.isfinite(tau).all())
         ok = ok and bool(np.all(np.abs(tau) <= 2.0 * self.tau_max))
         if ok:
             self._bad_commands = 0
@@ -619,7 +619,7 @@ class Watchdog:
         gains = getattr(arm, "gains", None)
         if gains is not None:
             gains = np.asarray(gains, dtype=np.float64)
-            off = bool(np.any(np.abs(gains - 1.0) > cfg.gain_tolerance))
+            off = bool((np.abs(gains - 1.0) > cfg.gain_tolerance).any())
             # Off for gain_time first: a delayed torque reading skews the fit for a moment.
             if not off:
                 self._gain_off_since = None
@@ -714,13 +714,33 @@ class GuardedRobot:
     def __init__(self, robot: Any, watchdog: Watchdog) -> None:
         self.robot = robot
         self.watchdog = watchdog
+        # One reading per physics step: the supervisor asks several times within a step (its
+        # loop, its arrival checks), and a sensor samples once per tick. The key is the world's
+        # counters object (new at every reset) and its step count.
+        self._raw: tuple[Any, int, Any] | None = None
+        self._checked: tuple[Any, int, Any] | None = None
 
     def __getattr__(self, name: str) -> Any:
         return getattr(self.robot, name)
 
+    def _key(self) -> tuple[Any, int]:
+        counters = self.robot.counters
+        return counters, counters.steps
+
     def sensors(self) -> Any:
-        """Checked sensor readings."""
-        return self.watchdog.check_sensors(self.robot.sensors())
+        """Checked sensor readings (sampled once per physics step)."""
+        counters, steps = self._key()
+        checked = self._checked
+        if checked is not None and checked[0] is counters and checked[1] == steps:
+            return checked[2]
+        raw = self._raw
+        if raw is not None and raw[0] is counters and raw[1] == steps:
+            reading = raw[2]
+        else:
+            reading = self.robot.sensors()
+        out = self.watchdog.check_sensors(reading)
+        self._checked = (counters, steps, out)
+        return out
 
     def render(self, camera: str, width: int = 640, height: int = 480) -> Any:
         """A checked frame (or a fallback)."""
@@ -739,7 +759,9 @@ class GuardedRobot:
         if gripper is not None:
             self.watchdog.gripper = gripper
         self.robot.step(self.watchdog.check_command(tau), gripper, n)
-        self.watchdog.check_loop(self.robot.sensors())
+        reading = self.robot.sensors()
+        self._raw = (*self._key(), reading)
+        self.watchdog.check_loop(reading)
 
     def raw_step(self, tau: npt.ArrayLike) -> None:
         """One physics step with the hand's last command (the safe hold's own loop)."""

@@ -259,7 +259,7 @@ class World:
         self._apply_wear(episode)
         mujoco.mj_resetData(self.model, self.data)  # also clears xfrc_applied
         q0 = Q_READY if q is None else np.asarray(q, dtype=np.float64)
-        if q0.shape != (7,) or not np.all(np.isfinite(q0)):
+        if q0.shape != (7,) or not np.isfinite(q0).all():
             raise SimulationError(f"initial arm configuration must be 7 finite numbers, got {q0}")
         self.data.qpos[self._arm_qpos] = q0
         self.data.qpos[self._finger_qpos] = 0.5 * self.limits.gripper_width_max
@@ -308,7 +308,7 @@ class World:
                 physics diverged.
         """
         tau = np.asarray(tau, dtype=np.float64)
-        if tau.shape != (7,) or not np.all(np.isfinite(tau)):
+        if tau.shape != (7,) or not np.isfinite(tau).all():
             raise SimulationError(
                 f"arm torque command must be 7 finite numbers, got {tau!r}; it was not applied",
                 time=self.time,
@@ -320,7 +320,7 @@ class World:
             self._squeezing = gripper.width < self._width() - 0.001
             self._grip_cmd = gripper
         tau_max = self.limits.tau_max
-        if np.any(np.abs(tau) > tau_max):
+        if (np.abs(tau) > tau_max).any():
             self.counters.torque_saturations += 1
             tau = np.clip(tau, -tau_max, tau_max)
         self.data.ctrl[self._arm_act] = tau
