@@ -100,6 +100,11 @@ class Phase(enum.StrEnum):
 #: Machine-readable reasons a task cannot be done (the codes a scenario may expect).
 INFEASIBLE_CODES = EXPECTED_CODES
 
+#: Extra grasp attempts for an object found elsewhere after a failed attempt (it was pushed).
+MOVED_RETRIES = 2
+#: The wrist camera's motion window in a descent [s] (see ``Supervisor._descend``).
+DESCENT_WINDOW = 0.5
+
 
 # --------------------------------------------------------------------------------------- inputs
 class ObjectEstimate(Protocol):
@@ -1087,7 +1092,10 @@ class Supervisor:
         bin_spec = self._bin_for(est.material)
         assert bin_spec is not None  # checked by _feasibility
         self._lift_slips = 0
-        for attempt in range(self.config.max_attempts):
+        budget = self.config.max_attempts
+        attempt = -1
+        while attempt + 1 < budget:
+            attempt += 1
             self._enter(Phase.GRASP, object=label, attempt=attempt)
             alternative = attempt > 0 or self.reanalysing(Phase.GRASP)
             self._abandon = False
@@ -1110,8 +1118,17 @@ class Supervisor:
                     seen = self._nearest(scene, est, 0.1)
                     if seen is None:
                         break
+                    shift = np.asarray(seen.position)[:2] - np.asarray(est.position)[:2]
+                    moved = float(np.linalg.norm(shift))
+                    if moved > 2.0 * self.config.moved_threshold:
+                        # It was somewhere else than the attempt aimed (pushed while the
+                        # fingers hid it): that attempt does not count against the object,
+                        # up to MOVED_RETRIES extra ones.
+                        budget = min(budget + 1, self.config.max_attempts + MOVED_RETRIES)
                     est = seen
                     self._target = est
+                    if moved > 2.0 * self.config.moved_threshold:
+                        self._event("target_moved", moved=moved, stage="retry")
                     self._neighbours = neighbours_of(scene.objects, est)
                 continue
             self._enter(Phase.TRANSPORT, object=label, bin=bin_spec.name)
@@ -1244,9 +1261,10 @@ class Supervisor:
         """The straight descent to the grasp, watched by the wrist camera.
 
         Returns ``(estimate, None)`` on arrival. When the object moves by more than twice
-        ``moved_threshold`` while the fingertips are still above its top, the descent stops at
-        once: the first corrected command sends the hand to the new pre-grasp, and the result
-        is ``(new estimate, new grasp)``. Below that the fingers hide the object from the
+        ``moved_threshold`` from the estimate, or by more than ``moved_threshold`` within the
+        last ``DESCENT_WINDOW`` s, while the fingertips are still above its top, the descent
+        stops at once: the first corrected command sends the hand to the new pre-grasp, and the
+        result is ``(new estimate, new grasp)``. Below that the fingers hide the object from the
         camera and the descent finishes unwatched (the grasp check catches a miss).
         """
         io = self._io
@@ -1269,6 +1287,7 @@ class Supervisor:
         watch_above = float(est.position[2]) + 0.5 * height + PAD_HALF_HEIGHT  # TCP height [m]
         end = io.time + line.duration + 1.5
         period = max(self.config.perception_period - self.config.perception_delay, 0.0)
+        recent: list[tuple[float, FloatArray]] = []  # (frame time, seen xy) this descent
 
         while io.time < end and not arrived():
             s = io.sensors()
@@ -1280,12 +1299,19 @@ class Supervisor:
             _, scene = yield from self._perceive(C.WRIST_CAMERA)
             seen = self._nearest(scene, est, 0.05) if scene.ok else None
             if seen is not None:
-                moved = float(
-                    np.linalg.norm(np.asarray(seen.position)[:2] - np.asarray(est.position)[:2])
-                )
-                # Twice the threshold: closing in, the wrist camera sees more of a tall
-                # object's sides, and its estimate drifts by up to ~1.1 cm with no motion.
-                if moved > 2.0 * self.config.moved_threshold:
+                xy = np.asarray(seen.position)[:2]
+                moved = float(np.linalg.norm(xy - np.asarray(est.position)[:2]))
+                # Closing in, the wrist camera sees more of a tall object's sides, and its
+                # estimate drifts by up to ~1.1 cm over a descent with no motion. So the test
+                # is twice the threshold from the estimate the descent started from, or the
+                # threshold within the last ``DESCENT_WINDOW`` s (drift ≲ 3 mm there): a push
+                # of ≥ 0.02 m/s is then seen as soon as the object is ``moved_threshold`` off.
+                while len(recent) > 1 and t_frame - recent[1][0] >= DESCENT_WINDOW:
+                    recent.pop(0)
+                recent.append((t_frame, xy))
+                shift = float(np.linalg.norm(xy - recent[0][1]))
+                threshold = self.config.moved_threshold
+                if moved > 2.0 * threshold or shift > threshold:
                     try:
                         regrasp = self._plan_grasp(seen, io.sensors().q, alternative)
                     except InfeasibleTask:

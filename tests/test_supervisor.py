@@ -32,6 +32,8 @@ METRIC_KEYS = {
     "real_time_factor",
     "wall_time_s",
 }
+#: When the hand is over the single wood block of the push tests, fingers down [s].
+PUSH_UNDER_HAND = 2.6
 
 
 @pytest.fixture(scope="module")
@@ -214,3 +216,36 @@ def test_a_noisy_wrist_sensor_does_not_stop_the_guarded_moves(tmp_path):
     assert not [e for e in events if e.get("event") == "place_contact"]
     assert not [e for e in events if e.get("reason") == "contact"]
     assert result.safety_violations == 0 and result.damaged_objects == 0
+
+
+def test_an_object_pushed_away_under_the_hand_gets_another_attempt(tmp_path):
+    """A push while the fingers hide the block: the grasp closes on nothing.
+
+    The look after the failed attempt finds the block elsewhere (a ``target_moved`` event of
+    stage ``retry``); that attempt does not count against the object, so even with one attempt
+    per object it is delivered.
+    """
+    data = load_scenario("default").to_dict()
+    block = next(o for o in data["objects"] if o["name"] == "wood_block")
+    block["pushes"] = [{"time": PUSH_UNDER_HAND, "velocity": [0.04, 0.0], "duration": 1.5}]
+    data["objects"] = [block]
+    data["randomize"] = {"position": 0.0, "yaw": 0.0}
+    scenario = scenario_from_dict(data)
+    result = run(
+        scenario,
+        episodes=1,
+        seed=0,
+        out=tmp_path,
+        perception_factory=OraclePerception,
+        supervisor_config={"max_attempts": 1},
+    )
+    events = read_events(tmp_path / "events.jsonl")
+    failed = [e for e in events if e["event"] == "grasp_failed"]
+    retries = [e for e in events if e["event"] == "target_moved" and e.get("stage") == "retry"]
+    assert failed, "the push did not make the first grasp fail: move PUSH_UNDER_HAND"
+    assert retries, [e["event"] for e in events]
+    second = [e for e in events if e["event"] == "phase" and e.get("attempt") == 1]
+    assert second, "no second attempt on the moved block"
+    end = next(e for e in events if e["event"] == "episode_end")
+    assert end["failed"] == 0 and end["delivered"] == 1, end
+    assert result.safety_violations == 0
