@@ -65,7 +65,8 @@ from typing import Any
 import numpy as np
 import numpy.typing as npt
 
-from adaptarm.errors import ConfigError, NoSolutionFound, SafeStop, SimulationError
+from adaptarm._schema import as_float, as_int
+from adaptarm.errors import NoSolutionFound, SafeStop, SimulationError
 from adaptarm.models.constants import CAMERAS
 
 FloatArray = npt.NDArray[np.float64]
@@ -148,9 +149,7 @@ class WatchdogConfig:
             "squeeze_time",
             "hole_fraction",
         ):
-            value = getattr(self, name)
-            if not (isinstance(value, int | float) and math.isfinite(value) and value > 0):
-                raise ConfigError("must be finite and > 0", field=name, value=value, allowed="> 0")
+            as_float(getattr(self, name), field=name, positive=True)
         for name in (
             "frame_retries",
             "stuck_readings",
@@ -158,9 +157,7 @@ class WatchdogConfig:
             "max_bad_joint_readings",
             "ik_retries",
         ):
-            value = getattr(self, name)
-            if not (isinstance(value, int) and not isinstance(value, bool) and value >= 0):
-                raise ConfigError("an integer ≥ 0", field=name, value=value, allowed="≥ 0")
+            as_int(getattr(self, name), field=name, lo=0)
 
 
 #: A stream that fails again within this time [s] of recovering is the same fault still.

@@ -28,7 +28,6 @@ is reached.
 from __future__ import annotations
 
 import dataclasses
-import math
 from dataclasses import dataclass, field
 from typing import Any, SupportsFloat
 
@@ -36,7 +35,7 @@ import gymnasium as gym
 import numpy as np
 import numpy.typing as npt
 
-from adaptarm._schema import as_bool
+from adaptarm._schema import as_bool, as_float, as_int
 from adaptarm.controller.supervisor import (
     DecisionPoint,
     EpisodeGenerator,
@@ -105,22 +104,10 @@ class RewardConfig:
     safety: float = 0.05
 
     def __post_init__(self) -> None:
+        # A scale is ≥ 0: the sign is the term's.
         for f in dataclasses.fields(self):
-            value = getattr(self, f.name)
-            if not (isinstance(value, int | float) and math.isfinite(value) and value >= 0):
-                raise ConfigError(
-                    "a reward scale is a finite number ≥ 0 (the sign is the term's)",
-                    field=f.name,
-                    value=value,
-                    allowed="≥ 0",
-                )
-        if self.force_margin_fraction > 1:
-            raise ConfigError(
-                "a fraction of the crush limit",
-                field="force_margin_fraction",
-                value=self.force_margin_fraction,
-                allowed="[0, 1]",
-            )
+            as_float(getattr(self, f.name), field=f.name, lo=0.0)
+        as_float(self.force_margin_fraction, field="force_margin_fraction", lo=0.0, hi=1.0)
 
 
 @dataclass(frozen=True, kw_only=True)
@@ -165,24 +152,14 @@ class EnvConfig:
     def __post_init__(self) -> None:
         as_bool(self.adapt_grip, field="adapt_grip")
         for name in ("episode_time", "decision_period", "goal_threshold"):
-            value = getattr(self, name)
-            if not (isinstance(value, int | float) and math.isfinite(value) and value > 0):
-                raise ConfigError("must be finite and > 0", field=name, value=value, allowed="> 0")
-        if not (isinstance(self.action_repeat, int) and self.action_repeat >= 1):
-            raise ConfigError(
-                "a whole number ≥ 1",
-                field="action_repeat",
-                value=self.action_repeat,
-                allowed="≥ 1",
-            )
-        n = self.objects_per_episode
-        if not (isinstance(n, int) and n >= 1 and (not self.objects or n <= len(self.objects))):
-            raise ConfigError(
-                "objects per episode",
-                field="objects_per_episode",
-                value=n,
-                allowed=f"1…{len(self.objects) or 'the scenario’s objects'}",
-            )
+            as_float(getattr(self, name), field=name, positive=True)
+        as_int(self.action_repeat, field="action_repeat", lo=1)
+        as_int(
+            self.objects_per_episode,
+            field="objects_per_episode",
+            lo=1,
+            hi=len(self.objects) if self.objects else None,
+        )
         if not self.disturbances:
             raise ConfigError(
                 "at least one disturbance (nominal for none)",

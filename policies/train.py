@@ -28,7 +28,6 @@ from __future__ import annotations
 
 import argparse
 import dataclasses
-import math
 import re
 import sys
 import time
@@ -40,6 +39,7 @@ from typing import Any
 import numpy as np
 import tomli_w
 
+from adaptarm._schema import as_float, as_int
 from adaptarm.errors import AdaptarmError, ConfigError
 from adaptarm.policies.action import ActionConfig
 from adaptarm.policies.disturbances import DISTURBANCE_NAMES
@@ -119,11 +119,7 @@ class TrainConfig:
             "seed": 0,
         }
         for name, lo in ints.items():
-            value = getattr(self, name)
-            if not (isinstance(value, int) and not isinstance(value, bool) and value >= lo):
-                raise ConfigError(
-                    f"must be a whole number ≥ {lo}", field=name, value=value, allowed=f"≥ {lo}"
-                )
+            as_int(getattr(self, name), field=name, lo=lo)
         bounds: tuple[tuple[str, float, float], ...] = (
             ("learning_rate", 0.0, 1.0),
             ("gamma", 0.0, 1.0),
@@ -132,8 +128,8 @@ class TrainConfig:
             ("ent_coef_init", 0.0, 10.0),
         )
         for name, flo, fhi in bounds:
-            value = getattr(self, name)
-            if not (math.isfinite(value) and flo < value <= fhi):
+            value = as_float(getattr(self, name), field=name, lo=flo, hi=fhi)
+            if value == flo:  # the lower bound is open
                 raise ConfigError(
                     "out of range", field=name, value=value, allowed=f"({flo}, {fhi}]"
                 )
