@@ -33,7 +33,7 @@ from adaptarm.controller.impedance import ImpedanceConfig, JointImpedance
 from adaptarm.controller.mpc import MpcConfig, MpcResult, MpcStatus, PoseReference, TcpMpc
 from adaptarm.controller.trajectory import JointPath
 from adaptarm.errors import ConfigError, SimulationError
-from adaptarm.models.robot import RobotConfig
+from adaptarm.models.robot import Payload, RobotConfig
 
 FloatArray = npt.NDArray[np.float64]
 
@@ -110,6 +110,24 @@ class ArmController:
         self.adaptation = ActuatorGainEstimator(physics_dt, adaptation)
         #: Whether the last command was clipped to τmax on some joint.
         self.saturated = False
+        self._payloads = (Payload(self.inner.model), Payload(self.mpc.model))
+
+    @property
+    def payload(self) -> float:
+        """The held mass in the controller's models [kg]."""
+        return self._payloads[0].mass
+
+    def set_payload(self, mass: float) -> None:
+        """Put a held mass [kg] at the TCP of the inner loop's and the MPC's Pinocchio models.
+
+        The feed-forward (RNEA) then carries the object's weight, and the MPC's torque bounds
+        see it; 0 restores the nominal models exactly.
+
+        Raises:
+            ConfigError: ``mass`` is not finite or is negative.
+        """
+        for payload in self._payloads:
+            payload.set(mass)
 
     @property
     def gains(self) -> FloatArray:

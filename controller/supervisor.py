@@ -651,6 +651,8 @@ class Supervisor:
         io = self._io
         assert io is not None
         self._grip = command
+        if command.width > 0.0 and self.arm.payload:
+            self.arm.set_payload(0.0)  # opening: nothing held any more
         if squeeze:
             self.safety.check_grip(io.time, command.force, self._held_crush)
 
@@ -929,6 +931,7 @@ class Supervisor:
         self._target = None  # an episode cut short must not leave its target to the next one
         self._put_back = None
         self._grip = GripperCommand.open()
+        self.arm.set_payload(0.0)
         self._held_crush = math.inf
         self._next_decision = io.time
         self._placed = {b.name: [] for b in self.scenario.bins}
@@ -1354,7 +1357,12 @@ class Supervisor:
         """
         expected = self._mass(est)
         scale = self.grip_memory.weighed(est.material, expected, payload)
-        self._event("adapted", material=est.material, mass_scale=scale)
+        if math.isfinite(payload):
+            # The weighed object joins the controller's Pinocchio models until the hand opens.
+            self.arm.set_payload(float(np.clip(payload, 0.0, self.limits.payload_max)))
+        self._event(
+            "adapted", material=est.material, mass_scale=scale, model_payload_kg=self.arm.payload
+        )
         if not (
             math.isfinite(payload) and payload > self.grip_memory.config.regrip_ratio * expected
         ):

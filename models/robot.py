@@ -21,6 +21,7 @@ import numpy as np
 import numpy.typing as npt
 import pinocchio as pin
 
+from adaptarm._schema import as_float
 from adaptarm.errors import ConfigError
 from adaptarm.models import constants as C
 from adaptarm.models.limits import PANDA_LIMITS, PandaLimits, readonly_vector
@@ -147,6 +148,42 @@ def build_pinocchio_model(config: RobotConfig | None = None) -> pin.Model:
     model.damping = damping
     model.friction = friction
     return model
+
+
+#: Radius of the solid sphere that stands for a held object in :class:`Payload` [m].
+PAYLOAD_RADIUS = 0.03
+
+
+class Payload:
+    """A held object in a Pinocchio model: a solid sphere at the TCP added to the hand's link.
+
+    The model's rigid-body algorithms (RNEA and its derivatives, CRBA) then include the object's
+    weight and inertia; :meth:`set` with 0 kg gives the nominal model back exactly.
+
+    Args:
+        model: A model from :func:`build_pinocchio_model` (changed in place by :meth:`set`).
+    """
+
+    def __init__(self, model: pin.Model) -> None:
+        self.model = model
+        frame = model.frames[model.getFrameId(C.TCP_FRAME)]
+        self._joint = int(frame.parentJoint)
+        self._placement = frame.placement.copy()
+        self._nominal = model.inertias[self._joint].copy()
+        self.mass = 0.0
+
+    def set(self, mass: float) -> None:
+        """Hold ``mass`` [kg] at the TCP (0 for an empty hand).
+
+        Raises:
+            ConfigError: ``mass`` is not finite or is negative.
+        """
+        mass = as_float(mass, field="payload mass", lo=0.0)
+        inertia = self._nominal.copy()
+        if mass > 0.0:
+            inertia += self._placement.act(pin.Inertia.FromSphere(mass, PAYLOAD_RADIUS))
+        self.model.inertias[self._joint] = inertia
+        self.mass = mass
 
 
 def arm_velocity_indices(model: pin.Model) -> npt.NDArray[np.int64]:

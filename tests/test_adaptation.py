@@ -7,9 +7,11 @@ the grip memory on a heavy, slippery world is measured by ``benchmarks/mpc_vs_rl
 from __future__ import annotations
 
 import math
+from pathlib import Path
 from types import SimpleNamespace
 
 import numpy as np
+import pinocchio as pin
 import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
@@ -18,7 +20,9 @@ from oracle import OraclePerception
 from adaptarm.controller.adaptation import GripMemory, GripMemoryConfig
 from adaptarm.controller.supervisor import Supervisor, SupervisorConfig
 from adaptarm.errors import ConfigError
+from adaptarm.models import constants as C
 from adaptarm.models.catalog import Shape
+from adaptarm.models.robot import Payload, build_pinocchio_model
 from adaptarm.sim.scenario import load_scenario
 from adaptarm.sim.world import World
 
@@ -156,3 +160,66 @@ def test_a_weighing_after_slips_keeps_the_demand_the_slips_showed():
     memory.weighed("metal", 0.5, 2.5)
     assert memory.friction_scale("metal") == 1.0
     assert memory.mass_scale("metal") == pytest.approx(5.0)
+
+
+@settings(max_examples=40, deadline=None)
+@given(
+    q=st.lists(st.floats(-1.5, 1.5), min_size=7, max_size=7),
+    mass=st.floats(0.01, 3.0),
+)
+def test_a_payload_adds_its_weight_at_the_tcp_and_goes_away_exactly(q, mass):
+    """RNEA at rest with the payload = nominal + J_tcpᵀ m g; 0 kg restores the model bit for bit."""
+    model = build_pinocchio_model()
+    data = model.createData()
+    payload = Payload(model)
+    q9 = pin.neutral(model)
+    q9[:7] = q
+    nominal = pin.computeGeneralizedGravity(model, data, q9).copy()
+    payload.set(mass)
+    loaded = pin.computeGeneralizedGravity(model, data, q9).copy()
+    J = pin.computeFrameJacobian(
+        model, data, q9, model.getFrameId(C.TCP_FRAME), pin.ReferenceFrame.LOCAL_WORLD_ALIGNED
+    )
+    weight = J[:3].T @ np.array([0.0, 0.0, mass * 9.81])
+    np.testing.assert_allclose(loaded - nominal, weight, atol=1e-9)
+    payload.set(0.0)
+    assert np.array_equal(pin.computeGeneralizedGravity(model, data, q9), nominal)
+
+
+@pytest.mark.parametrize("mass", [-0.1, math.nan, math.inf])
+def test_a_bad_payload_is_refused(mass):
+    with pytest.raises(ConfigError, match="payload mass"):
+        Payload(build_pinocchio_model()).set(mass)
+
+
+def test_the_weighed_object_rides_in_the_model_until_the_hand_opens():
+    """With adaptation on, the weighed mass joins the arm's models for the carry, then leaves."""
+    scenario = load_scenario(Path(__file__).parent / "scenarios" / "tiny.toml")
+    events: list[dict] = []
+    world = World(scenario, seed=0)
+    try:
+        world.reset(seed=0, episode=0)
+        sup = Supervisor(
+            scenario,
+            OraclePerception(world),
+            config=SupervisorConfig(episode_time=20.0, adapt_grip=True),
+            on_event=events.append,
+        )
+        carried: list[float] = []
+        gen = sup.episode(world, 0)
+        try:
+            while True:
+                next(gen)
+                if sup._phase.value == "transport":
+                    carried.append(sup.arm.payload)
+        except StopIteration:
+            pass
+        adapted = [e for e in events if e["event"] == "adapted" and "model_payload_kg" in e]
+        weighed = [e["payload_kg"] for e in events if e["event"] == "weighed"]
+        assert adapted and weighed
+        assert adapted[0]["model_payload_kg"] == pytest.approx(max(weighed[0], 0.0))
+        assert carried and max(carried) == pytest.approx(max(weighed[0], 0.0))
+        assert sup.arm.payload == 0.0  # released
+        assert sup.safety.report.total == 0
+    finally:
+        world.close()
