@@ -63,17 +63,9 @@ class GainAdaptationConfig:
     def __post_init__(self) -> None:
         as_bool(self.enabled, field="enabled")
         for name in ("time_constant", "torque_floor"):
-            value = getattr(self, name)
-            if not (isinstance(value, int | float) and math.isfinite(value) and value > 0):
-                raise ConfigError("must be finite and > 0", field=name, value=value, allowed="> 0")
-        if not (isinstance(self.gain_min, int | float) and 0.0 < self.gain_min <= 1.0):
-            raise ConfigError(
-                "must lie in (0, 1]", field="gain_min", value=self.gain_min, allowed="(0, 1]"
-            )
-        if not (isinstance(self.gain_max, int | float) and 1.0 <= self.gain_max <= 10.0):
-            raise ConfigError(
-                "must lie in [1, 10]", field="gain_max", value=self.gain_max, allowed="[1, 10]"
-            )
+            as_float(getattr(self, name), field=name, positive=True)
+        as_float(self.gain_min, field="gain_min", positive=True, hi=1.0)
+        as_float(self.gain_max, field="gain_max", lo=1.0, hi=10.0)
 
 
 class ActuatorGainEstimator:
