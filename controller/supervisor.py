@@ -43,7 +43,7 @@ import numpy.typing as npt
 import pinocchio as pin
 
 from adaptarm._schema import as_bool, as_float, as_int
-from adaptarm.controller.adaptation import GripMemory, GripMemoryConfig
+from adaptarm.controller.adaptation import GainAdaptationConfig, GripMemory, GripMemoryConfig
 from adaptarm.controller.arm import ArmController
 from adaptarm.controller.cartesian import LinearMove
 from adaptarm.controller.collision import CollisionChecker, CollisionConfig
@@ -250,6 +250,9 @@ class SupervisorConfig:
         adapt_grip: Learn each material's true mass (from the wrist F/T sensor) and friction
             (from slips) online, across objects and episodes, and size squeezes with them
             (:class:`~adaptarm.controller.adaptation.GripMemory`); False: the catalog's values.
+        adapt_gains: The inner loop compensates the actuator gains it estimates from the
+            measured torques (:class:`~adaptarm.controller.adaptation.ActuatorGainEstimator`);
+            False: estimate only (the watchdog still reads the estimate).
     """
 
     decision_period: float = 0.04  # [s]
@@ -278,9 +281,11 @@ class SupervisorConfig:
     tcp_speed_max: float = 0.8  # [m/s]
     episode_time: float | None = None  # [s]
     adapt_grip: bool = False
+    adapt_gains: bool = True
 
     def __post_init__(self) -> None:
         as_bool(self.adapt_grip, field="adapt_grip")
+        as_bool(self.adapt_gains, field="adapt_gains")
         positive = (
             "decision_period",
             "perception_period",
@@ -522,7 +527,11 @@ class Supervisor:
         self.catalog = catalog or load_catalog()
         self.limits = self.robot.limits
         dt = physics_dt if physics_dt is not None else scenario.sim.timestep
-        self.arm = ArmController(dt, robot=self.robot)
+        self.arm = ArmController(
+            dt,
+            robot=self.robot,
+            adaptation=GainAdaptationConfig(enabled=self.config.adapt_gains),
+        )
         self.ik = IkSolver()
         self.checker = CollisionChecker(
             scenario, CollisionConfig(include_objects=False), catalog=self.catalog

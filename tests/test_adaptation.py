@@ -223,3 +223,28 @@ def test_the_weighed_object_rides_in_the_model_until_the_hand_opens():
         assert sup.safety.report.total == 0
     finally:
         world.close()
+
+
+def test_adapt_gains_switches_the_compensation_not_the_estimate():
+    scenario = load_scenario(Path(__file__).parent / "scenarios" / "tiny.toml")
+    world = World(scenario, seed=0)
+    try:
+        on = Supervisor(scenario, OraclePerception(world))
+        off = Supervisor(
+            scenario, OraclePerception(world), config=SupervisorConfig(adapt_gains=False)
+        )
+        assert on.arm.adaptation.config.enabled and not off.arm.adaptation.config.enabled
+    finally:
+        world.close()
+    with pytest.raises(ConfigError, match="adapt_gains"):
+        SupervisorConfig(adapt_gains=1)
+
+
+@pytest.mark.parametrize(
+    ("delivered", "onset", "expected"),
+    [([1, 1, 0.5, 1.0], 2, 1), ([1, 1, 1, 1], 2, 0), ([1, 0.5, 0.5], 1, None), ([0.5], 0, None)],
+)
+def test_wear_recovery_counts_episodes_from_the_onset(delivered, onset, expected):
+    from adaptarm.benchmarks.wear import recovery
+
+    assert recovery(delivered, onset) == expected
