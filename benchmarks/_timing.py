@@ -54,6 +54,11 @@ def machine() -> dict[str, Any]:
 def print_report(title: str, result: dict[str, Any], rows: Sequence[Sequence[object]]) -> None:
     """Print the JSON result, then a plain table of ``rows`` (first row = header)."""
     print(json.dumps(result, indent=2))
+    print_table(title, rows)
+
+
+def print_table(title: str, rows: Sequence[Sequence[object]]) -> None:
+    """Print a plain table of ``rows`` (first row = header) under ``title``."""
     widths = [max(len(str(r[i])) for r in rows) for i in range(len(rows[0]))]
     print(f"\n{title}")
     for k, row in enumerate(rows):

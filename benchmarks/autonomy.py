@@ -2,11 +2,15 @@
 
 Run: ``.venv/bin/python benchmarks/autonomy.py [--episodes 50] [--scenarios default,moving,...]
 [--out runs/bench_autonomy] [--first K]`` (``--first`` starts at seed 1000 + K, so that two
-processes can share a run: ``--episodes 25`` and ``--episodes 25 --first 25``). Prints JSON
+processes can share a run: ``--episodes 25`` and ``--episodes 25 --first 25``; then
+``--merge DIR,DIR`` adds up the runs recorded in those ``--out`` folders without playing any
+episode). Prints JSON
 then a table against the issue's targets (MPC alone, no learning): default ≥ 98 % delivered,
 moving ≥ 95 %, cluttered ≥ 95 %, dim-light ≥ 90 % delivered or correctly reported, infeasible
 100 % of bad objects reported; 0 crushed, 0 safety violations everywhere; real-time factor ≥ 1
-with the cameras on.
+with the cameras on. Reaction latencies are also given per stage of the ``target_moved``
+event that closed them (``approach``, ``track``, ``descent``: the cameras saw the change;
+``retry``: the object was pushed while the fingers hid it, found after the failed grasp).
 """
 
 from __future__ import annotations
@@ -17,8 +21,11 @@ import math
 from pathlib import Path
 from typing import Any
 
+import numpy as np
+
 from adaptarm.api import run
-from adaptarm.benchmarks._timing import machine, print_report
+from adaptarm.benchmarks._timing import machine, print_report, print_table
+from adaptarm.runlog import read_events
 
 #: Seeds from here on are not used by any test.
 SEED_BASE = 1000
@@ -29,6 +36,63 @@ TARGETS = {
     "dim-light": 0.90,
     "infeasible": 1.0,
 }
+
+
+def _percentiles(values: list[float]) -> dict[str, float]:
+    if not values:
+        return {"n": 0, "p50": math.nan, "p99": math.nan}
+    arr = np.asarray(values) * 1e3
+    return {
+        "n": len(values),
+        "p50": float(np.percentile(arr, 50)),
+        "p99": float(np.percentile(arr, 99)),
+    }
+
+
+def latency_by_stage(folders: list[Path]) -> dict[str, dict[str, float]]:
+    """Graded reaction latencies [ms] per ``target_moved`` stage, from the runs' event logs."""
+    stages: dict[str, list[float]] = {}
+    for folder in folders:
+        path = folder / "events.jsonl"
+        if not path.exists():
+            continue
+        for e in read_events(path):
+            graded = e.get("reaction_latency_graded")
+            if e.get("event") == "target_moved" and graded is not None:
+                stages.setdefault(str(e.get("stage") or "track"), []).append(float(graded))
+    return {k: _percentiles(v) for k, v in sorted(stages.items())}
+
+
+def merged(folders: list[Path]) -> dict[str, Any]:
+    """The metrics of several runs of one scenario, added up from their ``episodes.jsonl``.
+
+    The same sums as the run's own metrics: success = (delivered + correct reports) / objects,
+    real-time factor = simulated / wall time over all episodes.
+    """
+    lines = []
+    for folder in folders:
+        with open(folder / "episodes.jsonl", encoding="utf-8") as handle:
+            lines += [json.loads(x) for x in handle if x.strip()]
+    records = [line["record"] for line in lines]
+    objects = sum(r["objects"] for r in records)
+    sim = sum(r["sim_time"] for r in records)
+    wall = sum(r["wall_time"] for r in records)
+    latencies = [float(x) for line in lines for x in line.get("latencies", [])]
+    return {
+        "episodes": len(records),
+        "seeds": sorted(r["seed"] for r in records),
+        "success_rate": sum(r["delivered"] + r["correct_reports"] for r in records) / objects,
+        "delivered_rate": sum(r["delivered"] for r in records) / objects,
+        "infeasible": [x for line in lines for x in line.get("infeasible", [])],
+        "damaged_objects": sum(r["damaged"] for r in records),
+        "dropped_objects": sum(r["dropped"] for r in records),
+        "safety_violations": sum(r["safety_violations"] for r in records),
+        "errors": [r["error"] for r in records if r.get("error")],
+        "reaction_latency_ms": {k: v for k, v in _percentiles(latencies).items() if k != "n"},
+        "reactions": len(latencies),
+        "real_time_factor": sim / wall if wall > 0 else math.nan,
+        "wall_time_s": wall,
+    }
 
 
 def main(argv: list[str] | None = None) -> dict[str, Any]:
@@ -42,7 +106,13 @@ def main(argv: list[str] | None = None) -> dict[str, Any]:
         default=0,
         help="index of the first episode (seed 1000 + first): splits a run over processes",
     )
+    parser.add_argument(
+        "--merge",
+        default=None,
+        help="comma-separated --out folders of earlier runs to add up (nothing is played)",
+    )
     args = parser.parse_args(argv)
+    merge = [Path(x) for x in args.merge.split(",")] if args.merge else None
     results: dict[str, Any] = {}
     rows: list[list[object]] = [
         [
@@ -55,15 +125,19 @@ def main(argv: list[str] | None = None) -> dict[str, Any]:
             "crushed",
             "dropped",
             "violations",
-            "latency p99 [ms]",
+            "latency p50/p99 [ms]",
             "RTF",
             "pass",
         ]
     ]
     for name in args.scenarios.split(","):
-        seed = SEED_BASE + args.first
-        r = run(name, episodes=args.episodes, seed=seed, out=Path(args.out) / name)
-        m = r.to_dict()
+        if merge is not None:
+            folders = [folder / name for folder in merge]
+            m = merged(folders)
+        else:
+            seed = SEED_BASE + args.first
+            folders = [Path(args.out) / name]
+            m = run(name, episodes=args.episodes, seed=seed, out=folders[0]).to_dict()
         target = TARGETS.get(name, math.nan)
         ok = (
             m["success_rate"] >= target
@@ -74,6 +148,7 @@ def main(argv: list[str] | None = None) -> dict[str, Any]:
             **{k: v for k, v in m.items() if k != "episodes_detail"},
             "target": target,
             "pass": ok,
+            "latency_by_stage_ms": latency_by_stage(folders),
         }
         correct = sum(x["correct"] for x in m["infeasible"])
         rows.append(
@@ -87,20 +162,27 @@ def main(argv: list[str] | None = None) -> dict[str, Any]:
                 m["damaged_objects"],
                 m["dropped_objects"],
                 m["safety_violations"],
-                f"{m['reaction_latency_ms']['p99']:.0f}",
+                f"{m['reaction_latency_ms']['p50']:.0f}/{m['reaction_latency_ms']['p99']:.0f}",
                 f"{m['real_time_factor']:.2f}",
                 "yes" if ok else "no",
             ]
         )
+    stage_rows: list[list[object]] = [["scenario", "stage", "reactions", "p50 [ms]", "p99 [ms]"]]
+    for name, res in results.items():
+        for stage, pct in res["latency_by_stage_ms"].items():
+            stage_rows.append([name, stage, pct["n"], f"{pct['p50']:.0f}", f"{pct['p99']:.0f}"])
     out = {
         "benchmark": "autonomy",
-        "episodes": args.episodes,
+        "merged_from": None if merge is None else [str(x) for x in merge],
+        "episodes": args.episodes if merge is None else None,
         "seed_base": SEED_BASE,
-        "first_seed": SEED_BASE + args.first,
+        "first_seed": SEED_BASE + args.first if merge is None else None,
         "scenarios": results,
         "machine": machine(),
     }
     print_report("Autonomy (MPC alone, camera perception)", out, rows)
+    if len(stage_rows) > 1:
+        print_table("Graded reaction latency by stage", stage_rows)
     Path(args.out).mkdir(parents=True, exist_ok=True)
     (Path(args.out) / "autonomy.json").write_text(json.dumps(out, indent=2, default=str))
     return out
