@@ -33,7 +33,6 @@ torque-rate limit on a simple tour (up to ≈ 43× in the worst configurations).
 
 from __future__ import annotations
 
-import dataclasses
 import math
 from dataclasses import dataclass, field
 
@@ -590,50 +589,3 @@ class SafetyMonitor:
             sample = path.sample(t)
             probe.check_command(t, q=sample.q, v=sample.v, a=sample.a)
         return probe.report
-
-
-def torque_rate_limits(
-    limits: PandaLimits = PANDA_LIMITS,
-    *,
-    fraction: float = 0.8,
-    samples: int = 2000,
-    seed: int = 0,
-) -> PandaLimits:
-    r"""Limits whose jerk bounds keep the feed-forward torque rate within τ̇max.
-
-    With rigid-body feed-forward, :math:`\dot\tau \approx M(q)\,\dddot q`, so joint ``i`` needs
-    :math:`\sum_j |M_{ij}(q)|\, s\, \dddot q_{\max,j} \le \text{fraction} \cdot \dot\tau_{\max,i}`.
-    The common scale ``s`` is the largest that satisfies this at ``samples`` random
-    configurations in the joint box (the worst found, ≈ 43× over for the full jerk limits);
-    velocity and acceleration limits are unchanged.
-
-    Args:
-        limits: The limits to start from.
-        fraction: Share of τ̇max the jerk may use (the rest is for feedback and Coriolis), (0, 1].
-        samples: Random configurations to search, ≥ 1.
-        seed: Seed of those configurations.
-
-    Returns:
-        A copy of ``limits`` with ``j_max`` scaled by ``s`` (never raised).
-
-    Raises:
-        ConfigError: If ``fraction`` or ``samples`` is out of range.
-    """
-    if not (math.isfinite(fraction) and 0.0 < fraction <= 1.0):
-        raise ConfigError("must lie in (0, 1]", field="fraction", value=fraction, allowed="(0, 1]")
-    if not isinstance(samples, int) or samples < 1:
-        raise ConfigError("must be an integer ≥ 1", field="samples", value=samples)
-    model = build_pinocchio_model()
-    data = model.createData()
-    arm = arm_velocity_indices(model)
-    rng = np.random.default_rng(seed)
-    q = pin.neutral(model)
-    worst = 0.0
-    for q_arm in rng.uniform(limits.q_min, limits.q_max, (samples, 7)):
-        q[arm] = q_arm
-        M = pin.crba(model, data, q)
-        M = np.triu(M) + np.triu(M, 1).T  # crba fills the upper triangle only
-        need = np.abs(M[np.ix_(arm, arm)]) @ limits.j_max / limits.dtau_max
-        worst = max(worst, float(need.max()))
-    scale = min(1.0, fraction / worst)
-    return dataclasses.replace(limits, j_max=limits.j_max * scale)

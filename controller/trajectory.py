@@ -7,14 +7,19 @@ state where the previous one ended (at rest, since every waypoint is a stop).
 
 from __future__ import annotations
 
+import dataclasses
+import functools
+import math
 from dataclasses import dataclass
 
 import numpy as np
 import numpy.typing as npt
+import pinocchio as pin
 from ruckig import InputParameter, Result, Ruckig, Synchronization, Trajectory
 
 from adaptarm.errors import ConfigError, NoSolutionFound
 from adaptarm.models.limits import PANDA_LIMITS, PandaLimits
+from adaptarm.models.robot import Payload, arm_velocity_indices, build_pinocchio_model
 
 FloatArray = npt.NDArray[np.float64]
 
@@ -39,7 +44,8 @@ class JointPath:
 
     Args:
         waypoints: (K, 7) joint positions [rad], the first being the start.
-        limits: Joint limits; velocity, acceleration and jerk limits bound every segment.
+        limits: Joint limits; velocity, acceleration and jerk limits bound every segment (the
+            jerk also by :func:`trackable_jerk`).
         speed: Fraction (0, 1] of the limits to use; tracking needs a margin below the hard limits.
 
     Raises:
@@ -73,7 +79,7 @@ class JointPath:
             inp.target_position = points[k + 1]
             inp.max_velocity = scaled.v_max
             inp.max_acceleration = scaled.a_max
-            inp.max_jerk = scaled.j_max
+            inp.max_jerk = np.minimum(scaled.j_max, trackable_jerk())
             # Phase synchronisation keeps a rest-to-rest segment on the straight joint-space
             # line between its waypoints — the line the planner checked for collisions.
             inp.synchronization = Synchronization.Phase
@@ -97,3 +103,68 @@ class JointPath:
         k = min(int(np.searchsorted(self._starts, t, side="right")) - 1, len(self.segments) - 1)
         q, v, a = self.segments[k].at_time(t - self._starts[k])
         return TrajectorySample(q=np.asarray(q), v=np.asarray(v), a=np.asarray(a))
+
+
+def torque_rate_limits(
+    limits: PandaLimits = PANDA_LIMITS,
+    *,
+    fraction: float = 0.8,
+    samples: int = 2000,
+    seed: int = 0,
+    payload: float = 1.0,
+) -> PandaLimits:
+    r"""Limits whose jerk bounds keep the feed-forward torque rate within τ̇max.
+
+    With rigid-body feed-forward, :math:`\dot\tau \approx M(q)\,\dddot q`, so joint ``i`` needs
+    :math:`\sum_j |M_{ij}(q)|\, s\, \dddot q_{\max,j} \le \text{fraction} \cdot \dot\tau_{\max,i}`.
+    The common scale ``s`` is the largest that satisfies this at ``samples`` random
+    configurations in the joint box (the worst found, ≈ 56× over for the full jerk limits with
+    1 kg held);
+    velocity and acceleration limits are unchanged.
+
+    Args:
+        limits: The limits to start from.
+        fraction: Share of τ̇max the jerk may use (the rest is for feedback and Coriolis), (0, 1].
+        samples: Random configurations to search, ≥ 1.
+        seed: Seed of those configurations.
+        payload: Mass held at the TCP [kg] (:class:`~adaptarm.models.robot.Payload`); the
+            catalog's heaviest object weighs 0.42 kg.
+
+    Returns:
+        A copy of ``limits`` with ``j_max`` scaled by ``s`` (never raised).
+
+    Raises:
+        ConfigError: If ``fraction`` or ``samples`` is out of range.
+    """
+    if not (math.isfinite(fraction) and 0.0 < fraction <= 1.0):
+        raise ConfigError("must lie in (0, 1]", field="fraction", value=fraction, allowed="(0, 1]")
+    if not isinstance(samples, int) or samples < 1:
+        raise ConfigError("must be an integer ≥ 1", field="samples", value=samples)
+    model = build_pinocchio_model()
+    Payload(model).set(payload)
+    data = model.createData()
+    arm = arm_velocity_indices(model)
+    rng = np.random.default_rng(seed)
+    q = pin.neutral(model)
+    worst = 0.0
+    for q_arm in rng.uniform(limits.q_min, limits.q_max, (samples, 7)):
+        q[arm] = q_arm
+        M = pin.crba(model, data, q)
+        M = np.triu(M) + np.triu(M, 1).T  # crba fills the upper triangle only
+        need = np.abs(M[np.ix_(arm, arm)]) @ limits.j_max / limits.dtau_max
+        worst = max(worst, float(need.max()))
+    scale = min(1.0, fraction / worst)
+    return dataclasses.replace(limits, j_max=limits.j_max * scale)
+
+
+@functools.cache
+def trackable_jerk() -> FloatArray:
+    """The joint jerk limits [rad/s³] every :class:`JointPath` keeps: :func:`torque_rate_limits`'s.
+
+    With Ruckig's full jerk (7500 rad/s³ on joint 1) a transport's acceleration stopped within
+    2 ms at the cruise speed while the rate-limited torque needed 30 ms to follow: joint 1 ran
+    12 % past its reference, to 2.20 rad/s against q̇max = 2.175 (``moving``, seed 1004).
+    """
+    j_max = torque_rate_limits().j_max.copy()
+    j_max.setflags(write=False)
+    return j_max

@@ -21,11 +21,11 @@ from adaptarm.controller.planner import (
     check_joint_path,
     task_queries,
 )
-from adaptarm.controller.trajectory import JointPath
+from adaptarm.controller.trajectory import JointPath, trackable_jerk
 from adaptarm.errors import ConfigError, InfeasibleTask
 from adaptarm.models import constants as C
 from adaptarm.models.limits import PANDA_LIMITS
-from adaptarm.models.robot import Q_READY, build_pinocchio_model
+from adaptarm.models.robot import Q_READY, Payload, build_pinocchio_model
 from adaptarm.sim.scenario import load_scenario
 from adaptarm.sim.scene import build_scene_spec, compile_scene
 
@@ -393,3 +393,30 @@ def test_hand_down_ik_reaches_its_target(ik):
     T = data.oMf[model.getFrameId(C.TCP_FRAME)]
     np.testing.assert_allclose(T.translation, [0.4, 0.1, 0.2], atol=1e-5)
     assert T.rotation[2, 2] == pytest.approx(-1.0, abs=1e-5)
+
+
+def test_path_jerk_stays_within_what_the_torque_rate_allows():
+    """Segments keep jerk ≤ trackable_jerk(), and that jerk needs at most τ̇max.
+
+    The need is |M| times the jerk bounds, the mass matrix sampled over the joint range with
+    1 kg held (``torque_rate_limits`` keeps 80 % of τ̇max for the empty hand).
+    """
+    model = build_pinocchio_model()
+    data = model.createData()
+    Payload(model).set(1.0)
+    rng = np.random.default_rng(7)
+    diag = np.zeros(7)  # the torque rate each joint needs at the path jerk [N m/s]
+    for _ in range(500):
+        q = pin.neutral(model)
+        q[:7] = rng.uniform(PANDA_LIMITS.q_min, PANDA_LIMITS.q_max)
+        M = pin.crba(model, data, q)
+        M = np.triu(M) + np.triu(M, 1).T
+        diag = np.maximum(diag, np.abs(M[:7, :7]) @ trackable_jerk())
+    assert np.all(diag <= PANDA_LIMITS.dtau_max)
+    a = np.asarray(Q_READY)
+    b = a + np.array([1.2, -0.4, 0.5, 0.6, -0.8, 0.7, 1.0])
+    path = JointPath([a, b, a], PANDA_LIMITS, speed=0.9)
+    dt = 1e-3
+    acc = np.array([path.sample(t).a for t in np.arange(0.0, path.duration, dt)])
+    jerk = np.abs(np.diff(acc, axis=0)) / dt
+    assert np.all(jerk.max(axis=0) <= trackable_jerk() * 1.001 + 1e-6)

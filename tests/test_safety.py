@@ -8,6 +8,7 @@ import numpy as np
 import pinocchio as pin
 import pytest
 
+from adaptarm.controller import trajectory
 from adaptarm.controller.demo import TOUR
 from adaptarm.controller.impedance import JointImpedance
 from adaptarm.controller.planner import _hand_down_configuration
@@ -17,9 +18,8 @@ from adaptarm.controller.safety import (
     SafetyLimitExceeded,
     SafetyMonitor,
     Workspace,
-    torque_rate_limits,
 )
-from adaptarm.controller.trajectory import JointPath
+from adaptarm.controller.trajectory import JointPath, torque_rate_limits
 from adaptarm.errors import ConfigError, SafetyViolation
 from adaptarm.models import constants as C
 from adaptarm.models.limits import PANDA_LIMITS
@@ -269,14 +269,24 @@ def test_closed_loop_tours_stay_within_every_limit(monitor_limits):
     assert monitor.report.checks > 20_000
 
 
-def test_full_speed_breaks_the_torque_rate_limit():
+def test_full_jerk_breaks_the_torque_rate_limit(monkeypatch):
     """At Ruckig's full jerk and speed the torque rate is more than twice 1000 N·m/s.
 
-    This is why torque_rate_limits exists; measured velocities also overshoot their limits.
+    This is why every JointPath keeps torque_rate_limits' jerk; measured velocities also
+    overshoot their limits then.
     """
+    monkeypatch.setattr(trajectory, "trackable_jerk", lambda: PANDA_LIMITS.j_max)
     monitor = SafetyMonitor()
     _run_closed_loop(TOUR, PANDA_LIMITS, 1.0, monitor)
     report = monitor.report
     assert report.counts["torque_rate"] > 0
     assert report.first_by_kind["torque_rate"].value > 2 * PANDA_LIMITS.dtau_max[0]
     assert report.first_by_kind["velocity"].source == "measured"
+
+
+def test_paths_keep_the_jerk_the_torque_rate_allows():
+    """With the jerk JointPath keeps, the same tour at 0.9 of the limits breaks nothing."""
+    np.testing.assert_array_equal(trajectory.trackable_jerk(), torque_rate_limits().j_max)
+    monitor = SafetyMonitor()
+    _run_closed_loop(TOUR, PANDA_LIMITS, SAFE_SPEED, monitor)
+    assert monitor.report.ok, monitor.report.summary()
