@@ -1132,14 +1132,13 @@ class Supervisor:
                         break
                     shift = np.asarray(seen.position)[:2] - np.asarray(est.position)[:2]
                     moved = float(np.linalg.norm(shift))
+                    est = seen
+                    self._target = est
                     if moved > 2.0 * self.config.moved_threshold:
                         # It was somewhere else than the attempt aimed (pushed while the
                         # fingers hid it): that attempt does not count against the object,
                         # up to MOVED_RETRIES extra ones.
                         budget = min(budget + 1, self.config.max_attempts + MOVED_RETRIES)
-                    est = seen
-                    self._target = est
-                    if moved > 2.0 * self.config.moved_threshold:
                         self._event("target_moved", moved=moved, stage="retry")
                     self._neighbours = neighbours_of(scene.objects, est)
                 continue
