@@ -33,7 +33,7 @@ METRIC_KEYS = {
     "wall_time_s",
 }
 #: When the hand is over the single wood block of the push tests, fingers down [s].
-PUSH_UNDER_HAND = 2.6
+PUSH_UNDER_HAND = 3.0
 
 
 @pytest.fixture(scope="module")
