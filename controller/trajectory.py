@@ -9,7 +9,6 @@ from __future__ import annotations
 
 import dataclasses
 import functools
-import math
 from dataclasses import dataclass
 
 import numpy as np
@@ -17,6 +16,7 @@ import numpy.typing as npt
 import pinocchio as pin
 from ruckig import InputParameter, Result, Ruckig, Synchronization, Trajectory
 
+from adaptarm._schema import as_float, as_int
 from adaptarm.errors import ConfigError, NoSolutionFound
 from adaptarm.models.limits import PANDA_LIMITS, PandaLimits
 from adaptarm.models.robot import Payload, arm_velocity_indices, build_pinocchio_model
@@ -119,8 +119,7 @@ def torque_rate_limits(
     :math:`\sum_j |M_{ij}(q)|\, s\, \dddot q_{\max,j} \le \text{fraction} \cdot \dot\tau_{\max,i}`.
     The common scale ``s`` is the largest that satisfies this at ``samples`` random
     configurations in the joint box (the worst found, ≈ 56× over for the full jerk limits with
-    1 kg held);
-    velocity and acceleration limits are unchanged.
+    1 kg held); velocity and acceleration limits are unchanged.
 
     Args:
         limits: The limits to start from.
@@ -134,12 +133,11 @@ def torque_rate_limits(
         A copy of ``limits`` with ``j_max`` scaled by ``s`` (never raised).
 
     Raises:
-        ConfigError: If ``fraction`` or ``samples`` is out of range.
+        ConfigError: If ``fraction``, ``samples`` or ``payload`` is out of range.
     """
-    if not (math.isfinite(fraction) and 0.0 < fraction <= 1.0):
-        raise ConfigError("must lie in (0, 1]", field="fraction", value=fraction, allowed="(0, 1]")
-    if not isinstance(samples, int) or samples < 1:
-        raise ConfigError("must be an integer ≥ 1", field="samples", value=samples)
+    fraction = as_float(fraction, field="fraction", positive=True, hi=1.0)
+    as_int(samples, field="samples", lo=1)
+    payload = as_float(payload, field="payload", lo=0.0)
     model = build_pinocchio_model()
     Payload(model).set(payload)
     data = model.createData()
