@@ -4,7 +4,10 @@ Importing this package registers the environments with Gymnasium (their modules 
 ``gym.make``):
 
 * ``adaptarm/Residual-v0`` — :class:`adaptarm.policies.envs.ResidualEnv`;
-* ``adaptarm/ResidualGoal-v0`` — :class:`adaptarm.policies.envs.ResidualGoalEnv`.
+* ``adaptarm/ResidualGoal-v0`` — :class:`adaptarm.policies.envs.ResidualGoalEnv`;
+* ``adaptarm/Direct-v0`` — :class:`adaptarm.policies.direct.DirectEnv` (the policy drives the
+  arm itself: the seed's from-scratch setting);
+* ``adaptarm/DirectGoal-v0`` — :class:`adaptarm.policies.direct.DirectGoalEnv`.
 """
 
 import gymnasium as _gym
@@ -12,6 +15,8 @@ import gymnasium as _gym
 for _id, _entry in (
     ("adaptarm/Residual-v0", "adaptarm.policies.envs:ResidualEnv"),
     ("adaptarm/ResidualGoal-v0", "adaptarm.policies.envs:ResidualGoalEnv"),
+    ("adaptarm/Direct-v0", "adaptarm.policies.direct:DirectEnv"),
+    ("adaptarm/DirectGoal-v0", "adaptarm.policies.direct:DirectGoalEnv"),
 ):
     if _id not in _gym.registry:
         _gym.register(id=_id, entry_point=_entry)

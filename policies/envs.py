@@ -181,6 +181,86 @@ class EnvConfig:
         )
 
 
+class EpisodeDraws:
+    """The episodes an environment draws: which objects, which disturbance, which world seed.
+
+    Shared by the residual and the direct-control environments, so that the same seed and
+    options give the same world in both (the benchmark plays every method on the same
+    episodes). Each (objects, disturbance) world is built once and reused.
+
+    Args:
+        scenario: Built-in scenario name or TOML path whose layout and objects are used.
+        objects: Names of the scenario's objects that episodes draw from (empty: all).
+        objects_per_episode: Objects on the table per episode (drawn without replacement).
+        disturbances: Names of the disturbance suite drawn from, one per episode.
+
+    Raises:
+        ConfigError: If the scenario has no object of a name in ``objects``.
+    """
+
+    def __init__(
+        self,
+        scenario: str,
+        objects: tuple[str, ...],
+        objects_per_episode: int,
+        disturbances: tuple[str, ...],
+    ) -> None:
+        self.base = load_scenario(scenario)
+        names = [o.name for o in self.base.objects]
+        for name in objects:
+            if name not in names:
+                raise ConfigError(
+                    f"scenario {self.base.name!r} has no object {name!r}",
+                    field="objects",
+                    value=name,
+                    allowed=", ".join(names),
+                )
+        self.object_names = objects or tuple(names)
+        self.per_episode = objects_per_episode
+        self.disturbances = disturbances
+        self._worlds: dict[tuple[tuple[str, ...], str], World] = {}
+
+    def scenario(self, objects: tuple[str, ...], disturbance_name: str) -> Scenario:
+        """The scenario of these objects (in the base's order) under this disturbance."""
+        chosen = tuple(o for o in self.base.objects if o.name in objects)
+        return disturbance(disturbance_name).apply(dataclasses.replace(self.base, objects=chosen))
+
+    def world(self, objects: tuple[str, ...], disturbance_name: str) -> World:
+        """The world of these objects under this disturbance (built once, then reused)."""
+        key = (objects, disturbance_name)
+        if key not in self._worlds:
+            self._worlds[key] = World(self.scenario(*key), seed=0)
+        return self._worlds[key]
+
+    def first_world(self) -> World:
+        """The world of the first objects, undisturbed (before any reset)."""
+        return self.world(self.object_names[: self.per_episode], "nominal")
+
+    def draw(
+        self, rng: np.random.Generator, options: dict[str, Any]
+    ) -> tuple[World, tuple[str, ...], str, int]:
+        """Draw an episode and reset its world: (world, objects, disturbance, world seed).
+
+        ``options`` may fix ``objects``, ``disturbance`` and ``episode`` (the world's episode
+        index, for wear); the generator is drawn from the same way whatever they fix.
+        """
+        pick = rng.choice(len(self.object_names), self.per_episode, replace=False)
+        objects = tuple(self.object_names[i] for i in sorted(int(i) for i in pick))
+        name = self.disturbances[int(rng.integers(len(self.disturbances)))]
+        world_seed = int(rng.integers(2**31 - 1))
+        objects = tuple(options.get("objects", objects))
+        name = str(options.get("disturbance", name))
+        world = self.world(objects, name)
+        world.reset(seed=world_seed, episode=int(options.get("episode", 0)))
+        return world, objects, name, world_seed
+
+    def close(self) -> None:
+        """Release the worlds' renderers."""
+        for world in self._worlds.values():
+            world.close()
+        self._worlds.clear()
+
+
 @dataclass
 class _Tally:
     """Counters whose growth during a step gives that step's reward terms."""
@@ -218,27 +298,20 @@ class ResidualEnv(gym.Env[Float32Array, Float32Array]):
                 "rendering is not supported", field="render_mode", value=render_mode, allowed="None"
             )
         self.config = config or EnvConfig()
-        self.base = load_scenario(self.config.scenario)
-        names = [o.name for o in self.base.objects]
-        for name in self.config.objects:
-            if name not in names:
-                raise ConfigError(
-                    f"scenario {self.base.name!r} has no object {name!r}",
-                    field="objects",
-                    value=name,
-                    allowed=", ".join(names),
-                )
-        self._object_names = self.config.objects or tuple(names)
+        self.draws = EpisodeDraws(
+            self.config.scenario,
+            self.config.objects,
+            self.config.objects_per_episode,
+            self.config.disturbances,
+        )
+        self.base = self.draws.base
         self.builder = ObservationBuilder()
         self.observation_space: gym.Space[Any] = gym.spaces.Box(
             -OBSERVATION_BOUND, OBSERVATION_BOUND, (self.builder.size,), dtype=np.float32
         )
         self.action_space = gym.spaces.Box(-1.0, 1.0, (ACTION_SIZE,), dtype=np.float32)
         self._perception_factory = perception_factory
-        self._worlds: dict[tuple[tuple[str, ...], str], World] = {}
-        self.world: World = self._world_for(
-            self._object_names[: self.config.objects_per_episode], "nominal"
-        )
+        self.world: World = self.draws.first_world()
         if perception_factory is None:
             from adaptarm.controller.perceiver import VisionPerceiver
 
@@ -260,18 +333,6 @@ class ResidualEnv(gym.Env[Float32Array, Float32Array]):
         self.outcome: EpisodeOutcome | None = None
 
     # ------------------------------------------------------------------ episodes
-    def _scenario(self, objects: tuple[str, ...], disturbance_name: str) -> Scenario:
-        chosen = tuple(o for o in self.base.objects if o.name in objects)
-        scenario = dataclasses.replace(self.base, objects=chosen)
-        return disturbance(disturbance_name).apply(scenario)
-
-    def _world_for(self, objects: tuple[str, ...], disturbance_name: str) -> World:
-        """The world of these objects under this disturbance (built once, then reused)."""
-        key = (objects, disturbance_name)
-        if key not in self._worlds:
-            self._worlds[key] = World(self._scenario(*key), seed=0)
-        return self._worlds[key]
-
     def reset(
         self, *, seed: int | None = None, options: dict[str, Any] | None = None
     ) -> tuple[Any, dict[str, Any]]:
@@ -288,17 +349,8 @@ class ResidualEnv(gym.Env[Float32Array, Float32Array]):
         super().reset(seed=seed)
         self._close_episode()
         options = options or {}
-        rng = self.np_random
-        cfg = self.config
-        pick = rng.choice(len(self._object_names), cfg.objects_per_episode, replace=False)
-        objects = tuple(self._object_names[i] for i in sorted(int(i) for i in pick))
-        name = cfg.disturbances[int(rng.integers(len(cfg.disturbances)))]
-        world_seed = int(rng.integers(2**31 - 1))
-        objects = tuple(options.get("objects", objects))
-        name = str(options.get("disturbance", name))
-        self.world = self._world_for(objects, name)
+        self.world, objects, name, world_seed = self.draws.draw(self.np_random, options)
         self.disturbance = name
-        self.world.reset(seed=world_seed, episode=int(options.get("episode", 0)))
         if self._perception_factory is not None:
             self.supervisor.perception = self._perception_factory(self.world)
         # Every episode starts the supervisor afresh: the seed's rolling success rule would
@@ -380,9 +432,7 @@ class ResidualEnv(gym.Env[Float32Array, Float32Array]):
     def close(self) -> None:
         """Release the worlds' renderers."""
         self._close_episode()
-        for world in self._worlds.values():
-            world.close()
-        self._worlds.clear()
+        self.draws.close()
 
     # ------------------------------------------------------------------ observation and reward
     def _observe(self) -> Any:

@@ -17,9 +17,12 @@ writes into ``DIR``:
 with ``reset_num_timesteps=False``, so step counts, the learning-rate schedule and the logs
 continue where they stopped. A user's mistake is one line on stderr and exit code 2.
 
-Algorithms (``--algo``): ``residual-sac`` (the residual: zero-initialised actor, critic burn-in),
-and the seed's from-scratch baselines with the same budget: ``sac`` (SB3 defaults, random
-warm-up), ``sac-her`` and ``ddpg-her`` (on the goal-conditioned env with ``HerReplayBuffer``).
+Algorithms (``--algo``): ``residual-sac`` (the residual: zero-initialised actor, critic burn-in,
+on :class:`~adaptarm.policies.envs.ResidualEnv`), and the seed's from-scratch baselines in the
+seed's own setting, where the policy drives the arm itself
+(:class:`~adaptarm.policies.direct.DirectEnv`: Cartesian steps and the hand): ``sac`` (dense
+reward, random warm-up), ``sac-her`` and ``ddpg-her`` (sparse reward on
+:class:`~adaptarm.policies.direct.DirectGoalEnv` with ``HerReplayBuffer``).
 Checkpoints are SB3 zips and pickles written by this run itself; the shipped policy is the
 safe ``policy.pt``.
 """
@@ -140,12 +143,23 @@ class TrainConfig:
 
 
 def make_env(env_config: Any, algo: str, seed: int) -> Any:
-    """The (monitored) training or evaluation environment for ``algo``."""
+    """The (monitored) training or evaluation environment for ``algo``.
+
+    A :class:`~adaptarm.policies.direct.DirectConfig` gives the direct-control environments
+    (the from-scratch baselines), an :class:`~adaptarm.policies.envs.EnvConfig` the residual
+    ones; ``-her`` algorithms get the goal-conditioned variant.
+    """
     from stable_baselines3.common.monitor import Monitor
 
+    from adaptarm.policies.direct import DirectConfig, DirectEnv, DirectGoalEnv
     from adaptarm.policies.envs import ResidualEnv, ResidualGoalEnv
 
-    cls = ResidualGoalEnv if algo.endswith("-her") else ResidualEnv
+    goal = algo.endswith("-her")
+    cls: Any
+    if isinstance(env_config, DirectConfig):
+        cls = DirectGoalEnv if goal else DirectEnv
+    else:
+        cls = ResidualGoalEnv if goal else ResidualEnv
     env = Monitor(cls(env_config), info_keywords=("is_success",))
     env.reset(seed=seed)
     return env
@@ -190,7 +204,8 @@ def _build_model(cfg: TrainConfig, env: Any, out: Path) -> Any:
     }
     if cfg.algo == "sac-her":
         return SAC("MultiInputPolicy", env, policy_kwargs={"net_arch": arch}, **common, **her)
-    noise = NormalActionNoise(np.zeros(6), 0.1 * np.ones(6))
+    n = int(env.action_space.shape[0])
+    noise = NormalActionNoise(np.zeros(n), 0.1 * np.ones(n))
     return DDPG(
         "MultiInputPolicy",
         env,
@@ -428,7 +443,12 @@ def build_parser(parser: argparse.ArgumentParser | None = None) -> argparse.Argu
         help=f"comma-separated, drawn per episode; from {', '.join(DISTURBANCE_NAMES)}",
     )
     p.add_argument("--objects", default=None, help="comma-separated object names to draw from")
-    p.add_argument("--episode-time", type=float, default=25.0, help="[s]")
+    p.add_argument(
+        "--episode-time",
+        type=float,
+        default=None,
+        help="[s]; default 25 for the residual, 12 for the from-scratch baselines",
+    )
     p.add_argument("--decision-period", type=float, default=0.04, help="[s]")
     p.add_argument("--action-repeat", type=int, default=1, help="decision points per env step")
     p.add_argument("--eval-freq", type=int, default=d.eval_freq)
@@ -452,6 +472,7 @@ def build_parser(parser: argparse.ArgumentParser | None = None) -> argparse.Argu
 
 def run_from_args(args: argparse.Namespace) -> int:
     """Run the training described by parsed arguments; user errors: stderr line, exit 2."""
+    from adaptarm.policies.direct import DirectConfig
     from adaptarm.policies.envs import EnvConfig
 
     try:
@@ -463,7 +484,9 @@ def run_from_args(args: argparse.Namespace) -> int:
         env_kwargs: dict[str, Any] = {
             "scenario": args.scenario,
             "disturbances": tuple(s for s in args.disturbances.split(",") if s),
-            "episode_time": args.episode_time,
+            "episode_time": (25.0 if args.algo == "residual-sac" else 12.0)
+            if args.episode_time is None
+            else args.episode_time,
             "decision_period": args.decision_period,
             "action_repeat": args.action_repeat,
         }
@@ -475,7 +498,13 @@ def run_from_args(args: argparse.Namespace) -> int:
         )
         if args.objects is not None:
             env_kwargs["objects"] = tuple(s for s in args.objects.split(",") if s)
-        env_config = EnvConfig(**env_kwargs)
+        env_config: Any
+        if args.algo == "residual-sac":
+            env_config = EnvConfig(**env_kwargs)
+        else:
+            # The from-scratch baselines drive the arm themselves (the seed's setting).
+            keep = ("scenario", "disturbances", "episode_time", "objects")
+            env_config = DirectConfig(**{k: v for k, v in env_kwargs.items() if k in keep})
         cfg = TrainConfig(
             algo=args.algo,
             steps=args.steps,
