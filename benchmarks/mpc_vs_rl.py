@@ -10,9 +10,12 @@ sensor noise are the same for every method. Methods:
 
 * ``mpc`` — the zero action (the MPC alone, exactly);
 * ``mpc+rl`` — the residual policy file (default: the shipped one);
-* ``--baseline NAME=ZIP`` — an SB3 model zip (e.g. from-scratch ``sac`` or ``sac-her``,
-  trained by ``adaptarm train --algo ...``) acting deterministically. These zips are our own
-  training outputs; SB3 zips hold pickled objects, so never pass one from elsewhere.
+* ``--baseline NAME=ZIP`` — a from-scratch SB3 model zip (``sac``, ``sac-her`` or
+  ``ddpg-her``, trained by ``adaptarm train --algo ...``) acting deterministically on the
+  direct-control environment (:mod:`adaptarm.policies.direct`: the policy drives the arm
+  itself, the seed's setting), on the same worlds; a zip whose path names ``ddpg`` loads as
+  DDPG. These zips are our own training outputs; SB3 zips hold pickled objects, so never pass
+  one from elsewhere.
 
 Per method and disturbance: success rate with a Wilson 95 % interval, per-phase success, time
 per delivery, placement error (object centre to the release point the supervisor chose, in
@@ -36,8 +39,9 @@ from typing import Any
 import numpy as np
 
 from adaptarm.controller.supervisor import Phase
+from adaptarm.policies.direct import DirectConfig, DirectEnv, DirectGoalEnv
 from adaptarm.policies.disturbances import DISTURBANCE_NAMES
-from adaptarm.policies.envs import TRAINING_OBJECTS, EnvConfig, ResidualEnv, ResidualGoalEnv
+from adaptarm.policies.envs import TRAINING_OBJECTS, EnvConfig, ResidualEnv
 
 #: Seeds from here on are used by no test and no training run.
 SEED_BASE = 50_000
@@ -54,10 +58,10 @@ def wilson(successes: int, n: int, z: float = 1.96) -> tuple[float, float]:
     return (max(0.0, centre - half), min(1.0, centre + half))
 
 
-def _actor(method: str, spec: str | None) -> tuple[Any, bool]:
-    """(act(env) -> action, needs the goal env) for a method."""
+def _actor(method: str, spec: str | None) -> Any:
+    """act(env) -> action for a method over the supervisor."""
     if method == "mpc":
-        return (lambda env: np.zeros(6, np.float32)), False
+        return lambda env: np.zeros(6, np.float32)
     if method == "mpc+rl":
         from adaptarm.policies.residual import load_default_policy, load_policy
 
@@ -67,20 +71,96 @@ def _actor(method: str, spec: str | None) -> tuple[Any, bool]:
             return policy.action_at(env._point).astype(np.float32)
 
         act.reset = policy.reset  # type: ignore[attr-defined]
-        return act, False
+        return act
+    raise ValueError(f"unknown method {method!r}")
+
+
+def _baseline(spec: str, config: DirectConfig) -> tuple[Any, DirectEnv]:
+    """(SB3 model, its direct environment) of a from-scratch baseline zip (SAC or DDPG).
+
+    The algorithm and the replay buffer are read from the zip's own record of its classes
+    (DDPG's policies are TD3's; a HER model needs the goal-conditioned environment to load).
+    """
+    import zipfile
+
     from stable_baselines3 import DDPG, SAC
 
-    assert spec is not None
-    cls = DDPG if "ddpg" in method else SAC
-    model = cls.load(spec, device="cpu")
-    goal = "her" in method
+    with zipfile.ZipFile(spec) as z:
+        data = json.loads(z.read("data"))
+    module = str(data["policy_class"].get("__module__", ""))
+    goal = "HerReplayBuffer" in json.dumps(data.get("replay_buffer_class", ""))
+    cls = DDPG if ".td3." in module else SAC
+    env = (DirectGoalEnv if goal else DirectEnv)(config)
+    return cls.load(spec, env=env, device="cpu"), env
 
-    def act_sb3(env: Any) -> Any:
-        obs = env._observe()
-        action, _ = model.predict(obs, deterministic=True)
-        return action
 
-    return act_sb3, goal
+def play_direct(
+    method: str, spec: str, config: DirectConfig, episodes: list[tuple[str, str, int]]
+) -> list[dict[str, Any]]:
+    """Play ``episodes`` with a from-scratch baseline that drives the arm itself.
+
+    The direct environment draws the same worlds for the same seeds and options as the
+    residual one. Phases are graded from ground truth: a grasp is attempted when the hand
+    first closes and succeeds when the object is held; the transport succeeds when the
+    object ends in its bin; the delivery when it is also undamaged.
+    """
+    model, env = _baseline(spec, config)
+    records = []
+    try:
+        for name, obj, seed in episodes:
+            obs, _ = env.reset(seed=seed, options={"disturbance": name, "objects": (obj,)})
+            wall0 = time.perf_counter()
+            steps = 0
+            closed = held = False
+            while True:
+                action, _ = model.predict(obs, deterministic=True)
+                obs, _, term, trunc, info = env.step(action)
+                steps += 1
+                closed = closed or env._closed
+                held = held or bool(env.world.truth()[0].held)
+                if term or trunc:
+                    break
+            truth = env.world.truth()[0]
+            spec_obj = env.world.active_scenario.objects[0]
+            bin_spec = next(b for b in env.base.bins if spec_obj.material in b.accepts)
+            in_bin = truth.bin == bin_spec.name
+            records.append(
+                {
+                    "disturbance": name,
+                    "object": obj,
+                    "seed": seed,
+                    "success": bool(info["is_success"]),
+                    "sim_time": float(env.world.time),
+                    "wall_time": time.perf_counter() - wall0,
+                    "steps": steps,
+                    "phases": {
+                        "grasp": [int(closed), int(held)],
+                        "transport": [int(held), int(held and in_bin)],
+                        "delivery": [int(held and in_bin), int(info["is_success"])],
+                    },
+                    "placement_error": float(
+                        np.linalg.norm(truth.position[:2] - np.asarray(bin_spec.position))
+                    )
+                    if in_bin
+                    else None,
+                    "peak_force_ratio": float(
+                        truth.peak_force / spec_obj.crush_limit(env.world.catalog)
+                    ),
+                    "damaged": bool(truth.damaged),
+                    "dropped": bool(truth.dropped),
+                    "safety_violations": int(env.safety.report.total),
+                    "error": info.get("error"),
+                }
+            )
+            print(
+                f"  {method:10s} {name:12s} {obj:15s} seed {seed}: "
+                f"{'ok ' if info['is_success'] else 'FAIL'} {env.world.time:5.1f} s sim, "
+                f"{records[-1]['wall_time']:5.1f} s wall",
+                flush=True,
+            )
+    finally:
+        env.close()
+    return records
 
 
 def play(method: str, spec: str | None, config: EnvConfig, episodes: list[tuple[str, str, int]]):
@@ -91,10 +171,10 @@ def play(method: str, spec: str | None, config: EnvConfig, episodes: list[tuple[
     disturbance is a world the robot works in for its episodes).
     """
     adapt = method.endswith("+adapt")
-    act, goal = _actor(method.removesuffix("+adapt"), spec)
+    act = _actor(method.removesuffix("+adapt"), spec)
     if adapt:
         config = dataclasses.replace(config, adapt_grip=True)
-    env = (ResidualGoalEnv if goal else ResidualEnv)(config)
+    env = ResidualEnv(config)
     records = []
     world = None
     try:
@@ -306,10 +386,14 @@ def run(args: argparse.Namespace, parser: argparse.ArgumentParser) -> dict[str, 
         if unknown:
             parser.error(f"unknown method(s) {', '.join(unknown)}; from {', '.join(known)}")
         methods = [(m, known[m]) for m in wanted]
+    records = {m: play(m, spec, config, episodes) for m, spec in methods}
+    direct = DirectConfig(objects=tuple(objects), disturbances=tuple(names))
     for b in args.baseline:
         name, _, path = b.partition("=")
+        if not path or not Path(path).is_file():
+            parser.error(f"--baseline {b!r}: expected NAME=ZIP with an existing SB3 zip")
         methods.append((name, path))
-    records = {m: play(m, spec, config, episodes) for m, spec in methods}
+        records[name] = play_direct(name, path, direct, episodes)
     results: dict[str, dict[str, Any]] = {}
     for n in names:
         results[n] = {
