@@ -34,6 +34,7 @@ from __future__ import annotations
 import functools
 import math
 import xml.etree.ElementTree as ET
+from collections.abc import Sequence
 from dataclasses import dataclass
 
 import mujoco
@@ -45,6 +46,7 @@ from adaptarm.models import constants as C
 from adaptarm.models.catalog import Catalog, Shape
 from adaptarm.models.limits import PANDA_LIMITS
 from adaptarm.models.robot import RobotConfig, panda_description_dir
+from adaptarm.perception.obstacles import PerceivedObstacle
 from adaptarm.sim.scenario import Scenario
 from adaptarm.sim.scene import build_scene_spec
 
@@ -68,6 +70,9 @@ _MJ_TYPE = {
     Shape.SPHERE: mujoco.mjtGeom.mjGEOM_SPHERE,
 }
 _FINGER_MIN_WIDTH, _FINGER_MAX_WIDTH = 0.0, PANDA_LIMITS.gripper_width_max  # [m]
+#: Boxes for obstacles the robot has seen but did not know (see set_perceived_obstacles).
+PERCEIVED_SLOTS = 6
+_PERCEIVED_PREFIX = "perceived_obstacle_"
 
 
 @dataclass(frozen=True, kw_only=True)
@@ -207,6 +212,17 @@ def build_collision_spec(
             group=5,
             mass=0.0,
         )
+    for k in range(PERCEIVED_SLOTS):
+        # Off, away from the cell, until set_perceived_obstacles places a seen obstacle here.
+        spec.worldbody.add_geom(
+            name=f"{_PERCEIVED_PREFIX}{k}",
+            type=mujoco.mjtGeom.mjGEOM_BOX,
+            pos=[50.0 + k, 50.0, 0.0],
+            size=[0.01, 0.01, 0.01],
+            contype=0,
+            conaffinity=0,
+            group=5,
+        )
     return spec
 
 
@@ -271,6 +287,10 @@ class CollisionChecker:
             n: int(m.joint(f"{C.OBJECT_PREFIX}{n}_joint").qposadr[0]) for n in self._object_names
         }
         self._names = [self._part_name(g) for g in range(m.ngeom)]
+        self._perceived_geoms = [
+            m.geom(f"{_PERCEIVED_PREFIX}{k}").id for k in range(PERCEIVED_SLOTS)
+        ]
+        self.perceived: tuple[PerceivedObstacle, ...] = ()
         self._held_shape: Shape | None = None
         self._held_object: str | None = None
         self._margin = -1.0
@@ -356,6 +376,40 @@ class CollisionChecker:
         adr = self._object_qpos[name]
         self.data.qpos[adr : adr + 3] = p
         self.data.qpos[adr + 3 : adr + 7] = quat_arr / norm
+
+    def set_perceived_obstacles(self, obstacles: Sequence[PerceivedObstacle]) -> None:
+        """Check against these seen obstacles from now on (replacing the previous ones).
+
+        Obstacles the cell map did not know (one that appeared) are boxes in the checker's
+        world, like the scenario's own; at most :data:`PERCEIVED_SLOTS` of them, the largest
+        first.
+
+        Raises:
+            ConfigError: If a box is not finite or has a non-positive size.
+        """
+        chosen = sorted(obstacles, key=lambda o: -float(np.prod(o.half_extents)))
+        chosen = chosen[:PERCEIVED_SLOTS]
+        for o in chosen:
+            c, h = np.asarray(o.center, dtype=np.float64), np.asarray(o.half_extents)
+            if c.shape != (3,) or h.shape != (3,) or not np.isfinite([*c, *h, o.yaw]).all():
+                raise ConfigError("obstacle box must be finite", field="obstacles", value=o)
+            if np.any(h <= 0):
+                raise ConfigError("obstacle box size must be > 0", field="obstacles", value=o)
+        m = self.model
+        for k, g in enumerate(self._perceived_geoms):
+            if k >= len(chosen):
+                m.geom_contype[g] = m.geom_conaffinity[g] = 0
+                continue
+            o = chosen[k]
+            half = np.asarray(o.half_extents, dtype=np.float64)
+            m.geom_size[g] = half
+            m.geom_aabb[g] = [0.0, 0.0, 0.0, *half]
+            m.geom_rbound[g] = float(np.linalg.norm(half))
+            m.geom_pos[g] = o.center
+            m.geom_quat[g] = [math.cos(0.5 * o.yaw), 0.0, 0.0, math.sin(0.5 * o.yaw)]
+            m.geom_sameframe[g] = mujoco.mjtSameFrame.mjSAMEFRAME_NONE
+            m.geom_contype[g], m.geom_conaffinity[g] = _WORLD_CT, _WORLD_CA
+        self.perceived = tuple(chosen)
 
     def attach(
         self,

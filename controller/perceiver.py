@@ -17,6 +17,7 @@ import numpy as np
 import numpy.typing as npt
 
 from adaptarm.models.catalog import Shape
+from adaptarm.perception.obstacles import PerceivedObstacle
 from adaptarm.perception.pipeline import CannotPerceive, ObjectEstimate, Perception
 from adaptarm.perception.tracking import Tracker
 from adaptarm.perception.verify import PlacementVerifier
@@ -61,6 +62,8 @@ class Scene:
     reason: str = ""
     objects: list[Percept] = field(default_factory=list)
     uncertain: list[Percept] = field(default_factory=list)
+    #: Things taller than any object that the cell map does not know (to avoid, not sort).
+    obstacles: list[PerceivedObstacle] = field(default_factory=list)
 
 
 @dataclass(frozen=True)
@@ -122,7 +125,9 @@ class VisionPerceiver:
         else:
             objects = [self._percept(-1 - i, est) for i, est in enumerate(observation.objects)]
         uncertain = [self._percept(-100 - i, e) for i, e in enumerate(observation.uncertain)]
-        return Scene(ok=True, objects=objects, uncertain=uncertain)
+        return Scene(
+            ok=True, objects=objects, uncertain=uncertain, obstacles=list(observation.obstacles)
+        )
 
     def verify(self, frame: Frame, estimate: Any, bin_spec: BinSpec, q: FloatArray) -> Verdict:
         """Whether the object picked as ``estimate`` lies in ``bin_spec``, upright, undamaged."""

@@ -79,6 +79,7 @@ from adaptarm.errors import AdaptarmError, ConfigError, InfeasibleTask, NoSoluti
 from adaptarm.models import constants as C
 from adaptarm.models.catalog import Catalog, Shape, load_catalog, shape_volume
 from adaptarm.models.robot import Q_VIEW, RobotConfig
+from adaptarm.perception.obstacles import ObstacleWatch, PerceivedObstacle
 from adaptarm.sim.gripper import GripperCommand
 from adaptarm.sim.render import Frame
 from adaptarm.sim.scenario import EXPECTED_CODES, BinSpec, Scenario
@@ -253,6 +254,15 @@ class SupervisorConfig:
         adapt_gains: The inner loop compensates the actuator gains it estimates from the
             measured torques (:class:`~adaptarm.controller.adaptation.ActuatorGainEstimator`);
             False: estimate only (the watchdog still reads the estimate).
+        watch_obstacles: While the arm follows a joint path or carries an object, look with
+            the overhead camera every ``watch_period`` for obstacles the cell map does not
+            know (:class:`~adaptarm.perception.obstacles.ObstacleWatch`); every later plan
+            avoids them, and one across the rest of the path being followed stops the arm and
+            the path is planned again around it.
+        watch_period: Period of the obstacle watch [s].
+        watch_delay: Processing time of one look, spent in simulated time before its result
+            acts [s].
+        watch_width: Image width of the obstacle watch [px] (height: ¾ of it).
     """
 
     decision_period: float = 0.04  # [s]
@@ -282,10 +292,16 @@ class SupervisorConfig:
     episode_time: float | None = None  # [s]
     adapt_grip: bool = False
     adapt_gains: bool = True
+    watch_obstacles: bool = True
+    watch_period: float = 0.08  # [s]
+    watch_delay: float = 0.01  # [s]
+    watch_width: int = 160  # [px]
 
     def __post_init__(self) -> None:
         as_bool(self.adapt_grip, field="adapt_grip")
         as_bool(self.adapt_gains, field="adapt_gains")
+        as_bool(self.watch_obstacles, field="watch_obstacles")
+        as_int(self.watch_width, field="watch_width", lo=64, hi=1920)
         positive = (
             "decision_period",
             "perception_period",
@@ -298,6 +314,7 @@ class SupervisorConfig:
             "grasp_force_floor",
             "place_contact_force",
             "descent_contact_force",
+            "watch_period",
         )
         # as_float/as_int: a wrong type (a string, a bool) is a ConfigError too, not a TypeError.
         for name in positive:
@@ -308,6 +325,7 @@ class SupervisorConfig:
             "place_clearance",
             "above_bin",
             "place_slow_height",
+            "watch_delay",
         ):
             as_float(getattr(self, name), field=name, lo=0.0)
         as_float(self.view_settle, field="view_settle", lo=0.0)
@@ -489,6 +507,16 @@ def _same_form(a: Any, b: Any) -> bool:
     return all(abs(x - y) <= max(0.3 * max(x, y), 0.01) for x, y in pairs)
 
 
+def _full_extents(est: Any) -> FloatArray:
+    """An estimate's bounding box extents (x, y, z) [m] from its catalog size."""
+    size = tuple(float(x) for x in est.size)
+    if est.shape == Shape.BOX:
+        return np.array(size[:3])
+    if est.shape == Shape.CYLINDER:
+        return np.array([2 * size[0], 2 * size[0], size[1]])
+    return np.full(3, 2 * size[0])
+
+
 def _label(est: Any) -> str:
     p = est.position
     shape = f"lying {est.shape.value}" if est.lying else est.shape.value
@@ -520,6 +548,8 @@ class Supervisor:
         physics_dt: float | None = None,
         on_event: Callable[[dict[str, Any]], None] | None = None,
     ) -> None:
+        # The robot knows the cell without the obstacles that appear: those it must see.
+        scenario = scenario.known()
         self.scenario = scenario
         self.perception = perception
         self.config = config or SupervisorConfig()
@@ -537,6 +567,13 @@ class Supervisor:
             scenario, CollisionConfig(include_objects=False), catalog=self.catalog
         )
         self.planner = JointPlanner(self.checker, PlannerConfig())
+        self.obstacle_watch = ObstacleWatch(scenario)
+        #: Obstacles seen this episode that the cell map did not know.
+        self.seen_obstacles: list[PerceivedObstacle] = []
+        self._carrying: Any = None  # the estimate of the object in the closed hand
+        self._next_watch = 0.0
+        self._watch_result: tuple[float, list[PerceivedObstacle]] | None = None
+        self._blocked = False  # the path being followed was stopped for an obstacle
         self.grasp_config = GraspConfig()
         self.grip_config = GripConfig(safety_margin=self.config.grip_margin)
         #: Per-material mass and friction learned online (used when ``config.adapt_grip``); it
@@ -647,6 +684,8 @@ class Supervisor:
                 self.min_margin, np.minimum(s.q - self._q_lo, self._q_hi - s.q), out=self.min_margin
             )
             io.step(tau, self._grip)
+            if self.config.watch_obstacles:
+                self._watch_step()
             if self.arm.holding:
                 end += dt  # the MPC holds after solver failures: the move's time is paused
             if io.time >= self._next_decision:
@@ -660,8 +699,10 @@ class Supervisor:
         io = self._io
         assert io is not None
         self._grip = command
-        if command.width > 0.0 and self.arm.payload:
-            self.arm.set_payload(0.0)  # opening: nothing held any more
+        if command.width > 0.0:
+            self._carrying = None  # opening: nothing held any more
+            if self.arm.payload:
+                self.arm.set_payload(0.0)
         if squeeze:
             self.safety.check_grip(io.time, command.force, self._held_crush)
 
@@ -748,12 +789,136 @@ class Supervisor:
         return path
 
     def _joint_move(self, q_goal: FloatArray) -> Step[None]:
-        """Follow a planned joint path (:meth:`_plan_path`) to ``q_goal``."""
+        """Follow a planned joint path (:meth:`_plan_path`) to ``q_goal``, watching the way.
+
+        Raises:
+            InfeasibleTask: ``no_collision_free_path`` when an obstacle seen on the way leaves
+                no path.
+        """
         io = self._io
         assert io is not None
         path = self._plan_path(q_goal)
         self.arm.follow(path, io.time)
-        yield from self._advance(path.duration + 0.5, lambda: self.arm.mode != "path")
+        end = io.time + path.duration + 0.5
+        while self.arm.mode == "path" and io.time < end:
+            yield from self._advance(self.config.decision_period, lambda: self.arm.mode != "path")
+            if self._blocked:
+                path = yield from self._replan(q_goal)
+                end = io.time + path.duration + 0.5
+
+    # ------------------------------------------------------------------ unknown obstacles
+    def _register_obstacles(self, found: list[PerceivedObstacle], source: str) -> bool:
+        """Add obstacles not seen before to the checker; True if there were new ones."""
+        new = [o for o in found if not any(k.covers(o) for k in self.seen_obstacles)]
+        if not new:
+            return False
+        self.seen_obstacles.extend(new)
+        self.checker.set_perceived_obstacles(self.seen_obstacles)
+        self._event("obstacle_seen", source=source, obstacles=[o.to_dict() for o in new])
+        return True
+
+    def _watch_step(self) -> None:
+        """The obstacle watch, once per physics step: a look is due, or its result is ready.
+
+        A look (overhead frame, :meth:`ObstacleWatch.look`) is taken every ``watch_period``
+        while the arm follows a joint path or carries an object; its result acts
+        ``watch_delay`` later: new obstacles join the checker, and if one lies across the
+        rest of the path being followed the arm is stopped there (:attr:`_blocked`).
+        """
+        io = self._io
+        assert io is not None
+        cfg = self.config
+        result = self._watch_result
+        if result is not None and io.time >= result[0] - 1e-9:
+            self._watch_result = None
+            if self._register_obstacles(result[1], "watch") and self._path_blocked():
+                self._blocked = True
+        if io.time < self._next_watch - 1e-9:
+            return
+        if self._carrying is None and self.arm.mode != "path":
+            return
+        self._next_watch = io.time + cfg.watch_period
+        w = cfg.watch_width
+        frame = io.render(C.OVERHEAD_CAMERA, w, (3 * w) // 4)
+        s = io.sensors()
+        held_at, radius = None, 0.0
+        if self._carrying is not None:
+            held_at = np.asarray(self.arm.mpc.tcp_pose(s.q, s.gripper_width).translation)
+            radius = 0.5 * float(np.linalg.norm(_full_extents(self._carrying)))
+        found = self.obstacle_watch.look(
+            frame, s.q, s.gripper_width, held_at=held_at, held_radius=radius
+        )
+        if found:
+            self._watch_result = (io.time + cfg.watch_delay, found)
+
+    def _path_blocked(self) -> bool:
+        """Whether a seen obstacle lies across the rest of the joint path being followed.
+
+        The rest of the path is sampled every 20 ms against the checker (with the carried
+        object attached); if it collides, the arm is stopped at once — a TCP hold where it
+        is, which the MPC brakes into within the limits: the corrected command.
+        """
+        io = self._io
+        assert io is not None
+        following = self.arm.path
+        if following is None:
+            return False
+        path, t0 = following
+        held = self._carrying
+        t_path = io.time - t0
+        if held is not None:
+            self.checker.attach(held.shape, held.size, object_name=None)
+        try:
+            blocked = next(
+                (
+                    t
+                    for t in np.arange(t_path, path.duration, 0.02)
+                    if not self.checker.is_free(path.sample(float(t)).q)
+                ),
+                None,
+            )
+        finally:
+            if held is not None:
+                self.checker.detach()
+        if blocked is None:
+            return False
+        self._hold_here()
+        self._event(
+            "path_blocked",
+            stage=self._phase.value,
+            ahead_s=round(float(blocked - t_path), 3),
+            obstacles=len(self.seen_obstacles),
+        )
+        return True
+
+    def _replan(self, q_goal: FloatArray) -> Step[JointPath]:
+        """Let the arm stop, then plan and follow a new path to ``q_goal`` around what it saw.
+
+        Raises:
+            InfeasibleTask: ``no_collision_free_path`` if there is none.
+        """
+        io = self._io
+        assert io is not None
+        self._blocked = False
+        held = self._carrying
+        settle = io.time + 1.0
+        yield from self._advance(
+            settle - io.time, lambda: float(np.linalg.norm(io.sensors().v)) < 0.02
+        )
+        if held is not None:
+            self.checker.attach(held.shape, held.size, object_name=None)
+        try:
+            path = self._plan_path(q_goal)
+        except (InfeasibleTask, NoSolutionFound) as err:
+            raise InfeasibleTask(
+                "no_collision_free_path", f"no collision-free path around the obstacle seen: {err}"
+            ) from err
+        finally:
+            if held is not None:
+                self.checker.detach()
+        self._event("replanned", stage=self._phase.value, duration=round(path.duration, 3))
+        self.arm.follow(path, io.time)
+        return path
 
     def _peak_tcp_speed(self, path: JointPath, width: float) -> float:
         """Largest TCP speed [m/s] along a timed path, sampled every 20 ms."""
@@ -949,6 +1114,12 @@ class Supervisor:
         self._deadline = io.time + limit
         self.perception.reset()
         self.safety.reset()
+        self.seen_obstacles = []
+        self.checker.set_perceived_obstacles([])
+        self._carrying = None
+        self._next_watch = io.time
+        self._watch_result = None
+        self._blocked = False
         self.min_margin = np.full(7, np.inf)
         s = io.sensors()
         self.arm.reset(io.time, s.q, s.v)
@@ -973,6 +1144,7 @@ class Supervisor:
                     self._report_scene(scene.reason)
                     break
                 self._record(Phase.RECOGNISE, True)
+                self._register_obstacles(getattr(scene, "obstacles", []), "overhead look")
                 self._bin_seen = {}
                 for est in scene.objects:
                     held_in = self._bin_of(est)
@@ -1238,6 +1410,7 @@ class Supervisor:
             )
             return None
         f_before = float(np.linalg.norm(s.wrist_force)) if s.ft_valid else math.nan
+        self._carrying = est  # from the lift on, the watch looks out for the carry
         yield from self._line(grasp.T_lift, self.config.lift_speed, tolerance=0.005)
         s = io.sensors()
         if not self._holding(s, force):
@@ -1644,8 +1817,15 @@ class Supervisor:
         self._put_back = None
         self.arm.follow(path, io.time)
         raised = False
-        while self.arm.mode == "path":
+        while self.arm.mode == "path" or self._blocked:
             yield from self._advance(self.config.decision_period, lambda: self.arm.mode != "path")
+            if self._blocked:
+                try:
+                    path = yield from self._replan(q_above)
+                except InfeasibleTask as err:
+                    self._report(est, err.code, f"{_label(est)}: {err}")
+                    self._put_back = grasp
+                    return False
             s = io.sensors()
             if s.gripper_width < 0.003:
                 self._event("object_lost", stage="transport")

@@ -92,7 +92,12 @@ class CellMap:
 
     @classmethod
     def from_scenario(cls, scenario: Scenario) -> CellMap:
-        """The cell map of a scenario's static layout (its objects are ignored)."""
+        """The cell map of a scenario's static layout, as the robot knows it.
+
+        Its objects are ignored, and so are the obstacles that appear during an episode
+        (:meth:`~adaptarm.sim.scenario.Scenario.known`): those must be seen.
+        """
+        scenario = scenario.known()
         fixtures: list[BoxFixture] = []
         bins: list[BinArea] = []
         for b in scenario.bins:

@@ -16,6 +16,7 @@ poor that the table itself is nearly black — raises :class:`CannotPerceive` (a
 
 from __future__ import annotations
 
+import dataclasses
 import math
 from dataclasses import dataclass, field
 
@@ -27,6 +28,7 @@ from adaptarm.models.catalog import Shape
 from adaptarm.perception.camera import RayCache, RayGrid
 from adaptarm.perception.cellmap import CellMap
 from adaptarm.perception.classifier import Classifier, ClassProbabilities, classifier_inputs
+from adaptarm.perception.obstacles import PerceivedObstacle, tall_obstacles
 from adaptarm.perception.pose import estimate_pose
 from adaptarm.perception.segmentation import Detection, DetectionConfig, Detector, Segmentation
 from adaptarm.perception.selffilter import RobotSelfFilter
@@ -147,6 +149,8 @@ class Observation:
         objects: Objects perceived with at least ``min_confidence``: the ones to act on.
         uncertain: Objects found but not perceived well enough, each with its ``reason``.
         segmentation: The detector's output (masks, height image), for display and checks.
+        obstacles: Things the cell map does not know that stand taller than any object
+            (:func:`~adaptarm.perception.obstacles.tall_obstacles`): never classified.
     """
 
     time: float
@@ -154,6 +158,7 @@ class Observation:
     objects: list[ObjectEstimate]
     uncertain: list[ObjectEstimate]
     segmentation: Segmentation
+    obstacles: list[PerceivedObstacle] = field(default_factory=list)
 
     @property
     def all(self) -> list[ObjectEstimate]:
@@ -237,14 +242,17 @@ class Perception:
         light = 1.0 if not math.isfinite(table) else min(1.0, table / cfg.dark_table_brightness)
         objects: list[ObjectEstimate] = []
         uncertain: list[ObjectEstimate] = []
+        obstacles, rest = tall_obstacles(seg.detections)
+        if obstacles:
+            seg = dataclasses.replace(seg, detections=rest)
         if not seg.detections:
-            return Observation(frame.time, frame.camera.name, objects, uncertain, seg)
+            return Observation(frame.time, frame.camera.name, objects, uncertain, seg, obstacles)
         crops, scalars = classifier_inputs(frame.rgb, frame.depth, frame.camera.K[0, 0], seg)
         probs = self.classifier.predict(crops, scalars)
         for det, p in zip(seg.detections, probs, strict=True):
             estimate = self.estimate_object(frame, det, p, light)
             (objects if estimate.confidence >= cfg.min_confidence else uncertain).append(estimate)
-        return Observation(frame.time, frame.camera.name, objects, uncertain, seg)
+        return Observation(frame.time, frame.camera.name, objects, uncertain, seg, obstacles)
 
     def rays(self, camera: CameraModel) -> RayGrid:
         """The viewing rays of a camera model (cached for the last few models)."""

@@ -298,22 +298,45 @@ class BinSpec:
 
 @dataclass(frozen=True, kw_only=True)
 class ObstacleSpec:
-    """A fixed box the arm must avoid (a wall, a post).
+    """A fixed box the arm must avoid (a wall, a post), there from the start or appearing later.
+
+    An obstacle there from the start is part of the cell the robot knows (its cell map and its
+    collision model). One that *appears* (``appear_time`` or ``appear_on_lift``) is not: it
+    stands out of sight until then, and the robot learns of it only by seeing it.
 
     Attributes:
         name: Unique name (``[a-z0-9_]+``).
         position: Centre of the box (x, y, z) [m].
         size: Full extents (x, y, z) [m] in the obstacle's frame.
         yaw: Rotation about z [rad].
+        appear_time: When it appears [s]: simulated time from the episode's start, or with
+            ``appear_on_lift`` from the first lift; None: from the start (unless
+            ``appear_on_lift``: at the first lift).
+        appear_on_lift: Time it from the first moment an object is held more than 3 cm above
+            the table (to put it across a carry, by design).
     """
 
     name: str
     position: tuple[float, float, float]  # [m] centre
     size: tuple[float, float, float]  # [m] full extents
     yaw: float = 0.0  # [rad]
+    appear_time: float | None = None  # [s]
+    appear_on_lift: bool = False
+
+    @property
+    def appears(self) -> bool:
+        """Whether it appears during an episode (and is unknown to the robot)."""
+        return self.appear_time is not None or self.appear_on_lift
 
     def __post_init__(self) -> None:
         set_field(self, "name", _name(self.name))
+        if self.appear_time is not None:
+            set_field(
+                self,
+                "appear_time",
+                as_float(self.appear_time, field="appear_time", lo=0.0, hi=3600.0),
+            )
+        set_field(self, "appear_on_lift", as_bool(self.appear_on_lift, field="appear_on_lift"))
         set_field(
             self,
             "position",
@@ -352,6 +375,8 @@ class ObstacleSpec:
             "position": list(self.position),
             "size": list(self.size),
             "yaw": self.yaw,
+            **({} if self.appear_time is None else {"appear_time": self.appear_time}),
+            **({"appear_on_lift": True} if self.appear_on_lift else {}),
         }
 
 
@@ -1176,6 +1201,14 @@ class Scenario:
             )
 
     # --- use -----------------------------------------------------------------------------------
+
+    def known(self) -> Scenario:
+        """The cell as the robot knows it: without the obstacles that appear during episodes."""
+        if not any(o.appears for o in self.obstacles):
+            return self
+        return dataclasses.replace(
+            self, obstacles=tuple(o for o in self.obstacles if not o.appears)
+        )
 
     def randomized(self, rng: np.random.Generator) -> Scenario:
         """A copy with each object's x, y and yaw jittered uniformly by :attr:`randomize`.

@@ -267,14 +267,23 @@ def build_scene_spec(
             )
 
     for obstacle in scenario.obstacles:
-        _add_static_box(
-            world,
-            f"{C.OBSTACLE_PREFIX}{obstacle.name}",
-            obstacle.position,
-            (0.5 * obstacle.size[0], 0.5 * obstacle.size[1], 0.5 * obstacle.size[2]),
-            (0.62, 0.36, 0.3, 1.0),
-            quat=_quat(_rot_z(obstacle.yaw)),
-        )
+        half = (0.5 * obstacle.size[0], 0.5 * obstacle.size[1], 0.5 * obstacle.size[2])
+        name = f"{C.OBSTACLE_PREFIX}{obstacle.name}"
+        if obstacle.appears:
+            # A mocap body: the world moves it in when it appears (and out at each reset).
+            body = world.add_body(
+                name=name, mocap=True, pos=list(obstacle.position), quat=_quat(_rot_z(obstacle.yaw))
+            )
+            _add_static_box(body, name, (0.0, 0.0, 0.0), half, (0.62, 0.36, 0.3, 1.0))
+        else:
+            _add_static_box(
+                world,
+                name,
+                obstacle.position,
+                half,
+                (0.62, 0.36, 0.3, 1.0),
+                quat=_quat(_rot_z(obstacle.yaw)),
+            )
 
     for light in lighting.lights:
         world.add_light(

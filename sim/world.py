@@ -26,7 +26,7 @@ from adaptarm.models.catalog import Catalog, load_catalog
 from adaptarm.models.robot import Q_READY, RobotConfig
 from adaptarm.sim.gripper import GripperCommand, HandController
 from adaptarm.sim.render import CameraModel, Frame, Renderer, camera_model
-from adaptarm.sim.scenario import Scenario
+from adaptarm.sim.scenario import ObstacleSpec, Scenario
 from adaptarm.sim.scene import build_scene_spec, compile_scene, object_quat
 
 FloatArray = npt.NDArray[np.float64]
@@ -36,7 +36,11 @@ _DIVERGENCE_WARNINGS = (
     mujoco.mjtWarning.mjWARN_BADQPOS,
     mujoco.mjtWarning.mjWARN_BADQVEL,
 )
-_OBJECT_BIT, _ROBOT_BIT, _FLOOR_BIT = 1, 2, 4
+_OBJECT_BIT, _ROBOT_BIT, _FLOOR_BIT, _OBSTACLE_BIT = 1, 2, 4, 8
+#: Where an obstacle waits until it appears: far beside the cell, out of every camera's view.
+HIDDEN_OFFSET = (100.0, 0.0, 0.0)  # [m]
+#: Height above its resting height from which a held object counts as lifted [m].
+LIFTED = 0.03
 _DIVERGENCE_IDS = np.array([int(w) for w in _DIVERGENCE_WARNINGS])
 #: An object slower than this [m/s] (and REST_ANGULAR_SPEED) is at rest, e.g. in a bin.
 REST_SPEED = 0.01
@@ -140,6 +144,7 @@ class WorldCounters:
             clipped before they reached the actuators.
         crush_events: Times an object's crush limit was first exceeded.
         drop_events: Objects dropped.
+        obstacle_contact_steps: Physics steps on which the robot touched an obstacle.
         events: The world's events (pushes, crushes, drops), each a dict with ``t`` [s] and
             ``event``.
     """
@@ -148,6 +153,7 @@ class WorldCounters:
     torque_saturations: int = 0
     crush_events: int = 0
     drop_events: int = 0
+    obstacle_contact_steps: int = 0
     events: list[dict[str, object]] = field(default_factory=list)
 
 
@@ -200,6 +206,18 @@ class World:
         self._geom_bits[self._geom_object >= 0] = _OBJECT_BIT
         self._geom_bits[self._geom_is_robot] = _ROBOT_BIT
         self._geom_bits[self.index.floor_geom] = _FLOOR_BIT
+        self._geom_bits[list(self.index.obstacle_geoms)] = _OBSTACLE_BIT
+        #: (spec, mocap id) of the obstacles that appear during an episode.
+        self._appearing = [
+            (o, int(m.body(f"{C.OBSTACLE_PREFIX}{o.name}").mocapid[0]))
+            for o in scenario.obstacles
+            if o.appears
+        ]
+        self._pending: list[tuple[ObstacleSpec, int]] = []
+        #: Simulated time at which each appearing obstacle appeared this episode [s].
+        self.appeared: dict[str, float] = {}
+        self._lift_time: float | None = None  # first lift of an object this episode [s]
+        self._touched_obstacle = False
         self._geom_bits_list = self._geom_bits.tolist()
         self._geom_object_list = self._geom_object.tolist()
         self._sensor_adr = {
@@ -270,6 +288,12 @@ class World:
             self.data.qpos[adr : adr + 3] = (obj.position[0], obj.position[1], obj.half_height())
             self.data.qpos[adr + 3 : adr + 7] = object_quat(obj)
         self._motions = [obj.motion() for obj in scenario.objects]
+        for spec, mocap in self._appearing:
+            self.data.mocap_pos[mocap] = np.add(spec.position, HIDDEN_OFFSET)
+        self._pending = list(self._appearing)
+        self.appeared = {}
+        self._lift_time = None
+        self._touched_obstacle = False
         mujoco.mj_forward(self.model, self.data)
         self._hand.reset(self._width())
         self._grip_cmd = GripperCommand.open()
@@ -325,6 +349,8 @@ class World:
             tau = np.clip(tau, -tau_max, tau_max)
         self.data.ctrl[self._arm_act] = tau
         for _ in range(n):
+            if self._pending:
+                self._appear()
             self._apply_pushes()
             width = self._width()
             rate = float(self.data.ten_velocity[self._grip_tendon])
@@ -338,6 +364,31 @@ class World:
 
     def _width(self) -> float:
         return float(self.data.ten_length[self._grip_tendon])
+
+    def _appear(self) -> None:
+        """Move in the obstacles whose time (from the start, or from the first lift) has come."""
+        t = self.time
+        if self._lift_time is None and any(
+            flags.held
+            and self.data.qpos[self.index.object_qpos[k] + 2] > obj.half_height() + LIFTED
+            for k, (flags, obj) in enumerate(
+                zip(self._flags, self.active_scenario.objects, strict=True)
+            )
+        ):
+            self._lift_time = t
+        for item in list(self._pending):
+            spec, mocap = item
+            start = 0.0
+            if spec.appear_on_lift:
+                if self._lift_time is None:
+                    continue
+                start = self._lift_time
+            if t < start + (spec.appear_time or 0.0):
+                continue
+            self.data.mocap_pos[mocap] = spec.position
+            self._pending.remove(item)
+            self.appeared[spec.name] = t
+            self._event("obstacle_appeared", obstacle=spec.name)
 
     def _apply_pushes(self) -> None:
         """Drive pushed objects at their push velocity; the pusher yields to the robot.
@@ -415,14 +466,22 @@ class World:
         d = self.data
         ncon = d.ncon
         touching: dict[int, list[int]] = {}
+        touched = False
         if ncon:
             # A plain loop: with ~20 contacts it is several times faster than numpy's overhead.
             bits, owner = self._geom_bits_list, self._geom_object_list
             for i, (g1, g2) in enumerate(d.contact.geom[:ncon].tolist()):
                 b = bits[g1] | bits[g2]
+                if b == _ROBOT_BIT | _OBSTACLE_BIT:
+                    touched = True
                 if b > _OBJECT_BIT and b & _OBJECT_BIT:
                     k = owner[g1] if owner[g1] >= 0 else owner[g2]
                     touching.setdefault(k, []).append(i)
+        if touched:
+            self.counters.obstacle_contact_steps += 1
+            if not self._touched_obstacle:
+                self._event("robot_touched_obstacle")
+        self._touched_obstacle = touched
         if not touching and not self._any_held:
             return
         closing = self._squeezing
