@@ -50,7 +50,11 @@ def _percentiles(values: list[float]) -> dict[str, float]:
 
 
 def latency_by_stage(folders: list[Path]) -> dict[str, dict[str, float]]:
-    """Graded reaction latencies [ms] per ``target_moved`` stage, from the runs' event logs."""
+    """Graded reaction latencies [ms] per stage, from the runs' event logs.
+
+    The stages of ``target_moved`` (an object moved), and ``obstacle`` (an obstacle appeared:
+    to the first look that saw it).
+    """
     stages: dict[str, list[float]] = {}
     for folder in folders:
         path = folder / "events.jsonl"
@@ -58,8 +62,12 @@ def latency_by_stage(folders: list[Path]) -> dict[str, dict[str, float]]:
             continue
         for e in read_events(path):
             graded = e.get("reaction_latency_graded")
-            if e.get("event") == "target_moved" and graded is not None:
+            if graded is None:
+                continue
+            if e.get("event") == "target_moved":
                 stages.setdefault(str(e.get("stage") or "track"), []).append(float(graded))
+            elif e.get("event") == "obstacle_seen":
+                stages.setdefault("obstacle", []).append(float(graded))
     return {k: _percentiles(v) for k, v in sorted(stages.items())}
 
 

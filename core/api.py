@@ -345,6 +345,7 @@ class Session:
             self.residual = load_default_policy()
         self.result = RunResult(out=self.out)
         self._latencies: list[float] = []
+        self._graded_obstacles: set[str] = set()
         self._grips: list[tuple[float, float]] = []
         self._margins: list[np.ndarray] = []
         self._solve_times: list[float] = []
@@ -381,6 +382,20 @@ class Session:
         if event.get("event") == "target_moved" and self._io is not None:
             latency = self._io.corrected(float(event["t"]))
             if latency is not None:
+                self._latencies.append(latency)
+                event = {**event, "reaction_latency_graded": latency}
+        elif event.get("event") == "obstacle_seen":
+            # Graded from the world's truth: the first look that saw an obstacle after it
+            # appeared (from then on every plan avoids it, and a path it blocks is stopped).
+            t = float(event["t"])
+            due = [
+                (name, t0)
+                for name, t0 in self.world.appeared.items()
+                if name not in self._graded_obstacles and t0 <= t
+            ]
+            if due:
+                self._graded_obstacles.update(name for name, _ in due)
+                latency = t - min(t0 for _, t0 in due)
                 self._latencies.append(latency)
                 event = {**event, "reaction_latency_graded": latency}
         kind = event.get("event")
@@ -502,6 +517,7 @@ class Session:
         world, sup = self.world, self.supervisor
         seed = self.seed + k
         self._episode_events = {}
+        self._graded_obstacles.clear()
         self.robot.reset(seed=seed, episode=k)
         self.watchdog.reset(k)
         before = {p: (sup.stats[p].attempts, sup.stats[p].successes) for p in Phase}

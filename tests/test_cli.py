@@ -47,7 +47,15 @@ def test_scenarios_lists_the_builtins(capsys):
     """`adaptarm scenarios` lists every built-in scenario with its object count."""
     assert main(["scenarios"]) == 0
     out = capsys.readouterr().out
-    for name in ("default", "moving", "dim-light", "cluttered", "worn-arm", "infeasible"):
+    for name in (
+        "default",
+        "moving",
+        "dim-light",
+        "cluttered",
+        "worn-arm",
+        "infeasible",
+        "blocked",
+    ):
         assert name in out
 
 

@@ -38,7 +38,7 @@ from adaptarm.sim.scenario import (
     scenario_from_dict,
 )
 
-BUILTINS = ["cluttered", "default", "dim-light", "infeasible", "moving", "worn-arm"]
+BUILTINS = ["blocked", "cluttered", "default", "dim-light", "infeasible", "moving", "worn-arm"]
 SHOULDER = np.array([0.0, 0.0, 0.333])  # [m] Panda joint 2 axis above the base
 REACH = 0.8  # [m] from the shoulder
 GRIPPER_OPENING = 0.08  # [m]
@@ -96,7 +96,7 @@ def _grasp_width(obj: ObjectSpec) -> float:
 
 
 def test_list_scenarios() -> None:
-    """The built-in scenarios are the six files in sim/scenarios, sorted."""
+    """The built-in scenarios are the seven files in sim/scenarios, sorted."""
     assert list_scenarios() == BUILTINS
 
 
@@ -156,13 +156,21 @@ def _poses(s: Scenario) -> list[tuple[Any, ...]]:
     return [(o.name, o.shape, o.material, o.size, o.position, o.yaw, o.lying) for o in s.objects]
 
 
-@pytest.mark.parametrize("name", ["moving", "dim-light", "worn-arm"])
+@pytest.mark.parametrize("name", ["moving", "dim-light", "worn-arm", "blocked"])
 def test_variants_share_the_default_objects(name: str, default: Scenario) -> None:
-    """`moving`, `dim-light` and `worn-arm` use the default objects, bins and jitter."""
+    """`moving`, `dim-light`, `worn-arm` and `blocked` use the default objects, bins, jitter."""
     s = load_scenario(name)
     assert _poses(s) == _poses(default)
     assert s.bins == default.bins
     assert s.randomize == default.randomize
+
+
+def test_blocked_hides_its_boards_from_the_robot() -> None:
+    """`blocked`: two boards appear 0.9 s after the first lift; the robot's cell lacks them."""
+    s = load_scenario("blocked")
+    assert [o.name for o in s.obstacles] == ["board_left", "board_right"]
+    assert all(o.appear_on_lift and o.appear_time == 0.9 for o in s.obstacles)
+    assert s.known().obstacles == ()
 
 
 def test_moving_contents() -> None:
@@ -632,7 +640,7 @@ def test_directory_raises(tmp_path: Path) -> None:
 
 def test_unknown_builtin_lists_builtins() -> None:
     """An unknown built-in name raises ConfigError listing the built-in names."""
-    with pytest.raises(ConfigError, match=r"unknown scenario 'defualt'; built-in scenarios: clutt"):
+    with pytest.raises(ConfigError, match=r"unknown scenario 'defualt'; built-in scenarios: blocked, clutt"):
         load_scenario("defualt")
 
 
