@@ -105,6 +105,9 @@ INFEASIBLE_CODES = EXPECTED_CODES
 MOVED_RETRIES = 2
 #: The wrist camera's motion window in a descent [s] (see ``Supervisor._descend``).
 DESCENT_WINDOW = 0.5
+#: Largest distance [m] of a class-uncertain wrist detection from the tracked target for it to
+#: be the target (see ``Supervisor._tracked``); neighbours' centres are ≥ 4 cm away.
+WRIST_MATCH = 0.02
 
 
 # --------------------------------------------------------------------------------------- inputs
@@ -1481,7 +1484,7 @@ class Supervisor:
                 break
             t_frame = io.time
             _, scene = yield from self._perceive(C.WRIST_CAMERA)
-            seen = self._nearest(scene, est, 0.05) if scene.ok else None
+            seen = self._tracked(scene, est, 0.05) if scene.ok else None
             if seen is not None:
                 xy = np.asarray(seen.position)[:2]
                 moved = float(np.linalg.norm(xy - np.asarray(est.position)[:2]))
@@ -1575,6 +1578,27 @@ class Supervisor:
         # turning in the pads) unloads the other, but the hand still holds it.
         return bool(float(np.mean(s.finger_forces)) > self.config.slip_ratio * force)
 
+    def _tracked(self, scene: Any, est: Any, radius: float) -> Any:
+        """The target in a wrist frame: :meth:`_nearest`, or the same object seen unsurely.
+
+        Over its target the wrist camera looks at it from ~18 cm; its crop is not the overhead
+        camera's the classifier learned from, and a box is then often "shape uncertain". The
+        identity is known, so such a detection (never an occluded one) within
+        ``WRIST_MATCH`` of the estimate is the target (no other object's centre can be that
+        close); only its position is taken, the class stays the tracked one.
+        """
+        seen = self._nearest(scene, est, radius)
+        if seen is not None or not scene.ok:
+            return seen
+        p = np.asarray(est.position)[:2]
+        for other in getattr(scene, "uncertain", []):
+            reason = getattr(getattr(other, "estimate", other), "reason", "")
+            if reason not in ("shape_uncertain", "material_uncertain"):
+                continue
+            if float(np.linalg.norm(np.asarray(other.position)[:2] - p)) < WRIST_MATCH:
+                return dataclasses.replace(est, position=np.asarray(other.position))
+        return None
+
     def _nearest(self, scene: Any, est: Any, radius: float) -> Any:
         """The perceived object most likely to be ``est`` again: same class, within ``radius``.
 
@@ -1643,7 +1667,7 @@ class Supervisor:
             # looks straight down at it.
             _, scene = yield from self._perceive(C.WRIST_CAMERA)
             if scene.ok:
-                seen = self._nearest(scene, est, 0.05)
+                seen = self._tracked(scene, est, 0.05)
                 if seen is not None:
                     shift = np.asarray(seen.position)[:2] - np.asarray(est.position)[:2]
                     moved = float(np.linalg.norm(shift))

@@ -43,6 +43,11 @@ OVERHEAD_FOVY = 55.0
 WRIST_POS = (0.065, 0.0, 0.02)
 #: Vertical field of view of the wrist camera [deg].
 WRIST_FOVY = 70.0
+#: Pitch of the wrist camera toward the TCP axis [rad]: it is mounted 6.5 cm off the axis, and
+#: looking straight down it saw an object at the pre-grasp pose (18 cm ahead) at the bottom
+#: edge of the image, cut by the border and the fingertips (an "occluded" detection, not acted
+#: on). Tilted by atan(0.065 / 0.18) ≈ 20°, its optical axis meets the TCP axis there.
+WRIST_TILT = math.radians(20.0)
 #: Torsional friction [m] of objects against the pads, so a pinched object cannot spin.
 TORSIONAL_FRICTION = 0.005
 #: Rolling resistance [m] (MuJoCo condim 6): without it a sphere released in a bin rolls on for
@@ -305,8 +310,11 @@ def build_scene_spec(
         quat=_quat(overhead_rot),
         fovy=OVERHEAD_FOVY,
     )
-    # Wrist camera: camera x = hand +y, y = hand +x, z = hand −z (looks along the approach axis).
-    wrist_rot = np.array([[0.0, 1.0, 0.0], [1.0, 0.0, 0.0], [0.0, 0.0, -1.0]])
+    # Wrist camera: camera x = hand +y, y = hand +x, z = hand −z (looks along the approach axis),
+    # then pitched by WRIST_TILT toward the TCP axis about its own x.
+    c, s_ = math.cos(WRIST_TILT), math.sin(WRIST_TILT)
+    tilt = np.array([[1.0, 0.0, 0.0], [0.0, c, s_], [0.0, -s_, c]])
+    wrist_rot = np.array([[0.0, 1.0, 0.0], [1.0, 0.0, 0.0], [0.0, 0.0, -1.0]]) @ tilt
     spec.body(C.HAND_BODY).add_camera(
         name=C.WRIST_CAMERA, pos=list(WRIST_POS), quat=_quat(wrist_rot), fovy=WRIST_FOVY
     )
