@@ -249,3 +249,51 @@ def test_an_object_pushed_away_under_the_hand_gets_another_attempt(tmp_path):
     end = next(e for e in events if e["event"] == "episode_end")
     assert end["failed"] == 0 and end["delivered"] == 1, end
     assert result.safety_violations == 0
+
+
+def test_a_class_uncertain_wrist_detection_close_to_the_target_is_the_target():
+    """A shape-uncertain wrist detection within 2 cm gives its position; the class stays.
+
+    Farther is not the target, nor is an occluded detection however close.
+    """
+    import dataclasses
+
+    import numpy as np
+
+    from adaptarm.controller.perceiver import Percept, Scene
+    from adaptarm.controller.supervisor import WRIST_MATCH
+    from adaptarm.models.catalog import Shape
+
+    scenario = load_scenario(Path(__file__).parent / "scenarios" / "tiny.toml")
+    sup = Supervisor(scenario, perception=None)  # type: ignore[arg-type]
+    est = Percept(
+        track_id=3,
+        shape=Shape.BOX,
+        material="wood",
+        lying=False,
+        position=np.array([0.45, -0.10, 0.025]),
+        yaw=0.0,
+        size=(0.05, 0.05, 0.05),
+        confidence=0.9,
+        estimate=None,
+    )
+
+    def seen(offset, reason):
+        inner = type("Est", (), {"reason": reason})()
+        return dataclasses.replace(
+            est,
+            track_id=-100,
+            shape=Shape.CYLINDER,  # the classifier's unsure guess
+            size=(0.03, 0.05),
+            position=est.position + np.array([offset, 0.0, 0.0]),
+            confidence=0.3,
+            estimate=inner,
+        )
+
+    near = Scene(ok=True, uncertain=[seen(0.012, "shape_uncertain")])
+    found = sup._tracked(near, est, 0.05)
+    assert found is not None and found.shape == Shape.BOX and found.track_id == 3
+    np.testing.assert_allclose(found.position[0], 0.462)
+    assert sup._tracked(Scene(ok=True, uncertain=[seen(0.012, "occluded")]), est, 0.05) is None
+    far = Scene(ok=True, uncertain=[seen(WRIST_MATCH + 0.005, "shape_uncertain")])
+    assert sup._tracked(far, est, 0.05) is None
