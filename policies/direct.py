@@ -47,7 +47,7 @@ from adaptarm.controller.safety import SafetyConfig, SafetyMonitor
 from adaptarm.errors import AdaptarmError, ConfigError
 from adaptarm.models import constants as C
 from adaptarm.models.robot import RobotConfig
-from adaptarm.policies.envs import TRAINING_OBJECTS, EpisodeDraws
+from adaptarm.policies.envs import TRAINING_OBJECTS, EpisodeDraws, delivered, no_render
 from adaptarm.policies.observation import OBSERVATION_BOUND
 from adaptarm.sim.gripper import GripperCommand
 
@@ -154,10 +154,7 @@ class DirectEnv(gym.Env[Float32Array, Float32Array]):
         perception_factory: Any = None,
         render_mode: str | None = None,
     ) -> None:
-        if render_mode is not None:
-            raise ConfigError(
-                "rendering is not supported", field="render_mode", value=render_mode, allowed="None"
-            )
+        no_render(render_mode)
         self.config = cfg = config or DirectConfig()
         self.draws = EpisodeDraws(cfg.scenario, cfg.objects, 1, cfg.disturbances)
         self.base = self.draws.base
@@ -411,13 +408,7 @@ class DirectEnv(gym.Env[Float32Array, Float32Array]):
         }
 
     def _delivered(self) -> int:
-        """Objects resting in a bin that accepts them, undamaged (ground truth)."""
-        bins = {b.name: b for b in self.world.scenario.bins}
-        return sum(
-            1
-            for st, spec in zip(self.world.truth(), self.world.active_scenario.objects, strict=True)
-            if st.bin is not None and spec.material in bins[st.bin].accepts and not st.damaged
-        )
+        return delivered(self.world)
 
 
 class DirectGoalEnv(DirectEnv):

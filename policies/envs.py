@@ -181,6 +181,24 @@ class EnvConfig:
         )
 
 
+def delivered(world: World) -> int:
+    """Objects resting in a bin that accepts them, undamaged (ground truth, for grading)."""
+    bins = {b.name: b for b in world.scenario.bins}
+    return sum(
+        1
+        for st, spec in zip(world.truth(), world.active_scenario.objects, strict=True)
+        if st.bin is not None and spec.material in bins[st.bin].accepts and not st.damaged
+    )
+
+
+def no_render(render_mode: str | None) -> None:
+    """Reject a render mode: these environments do not render (Gymnasium's ``render_mode``)."""
+    if render_mode is not None:
+        raise ConfigError(
+            "rendering is not supported", field="render_mode", value=render_mode, allowed="None"
+        )
+
+
 class EpisodeDraws:
     """The episodes an environment draws: which objects, which disturbance, which world seed.
 
@@ -293,10 +311,7 @@ class ResidualEnv(gym.Env[Float32Array, Float32Array]):
         perception_factory: Any = None,
         render_mode: str | None = None,
     ) -> None:
-        if render_mode is not None:
-            raise ConfigError(
-                "rendering is not supported", field="render_mode", value=render_mode, allowed="None"
-            )
+        no_render(render_mode)
         self.config = config or EnvConfig()
         self.draws = EpisodeDraws(
             self.config.scenario,
@@ -457,13 +472,7 @@ class ResidualEnv(gym.Env[Float32Array, Float32Array]):
         )
 
     def _delivered(self) -> int:
-        """Objects resting in a bin that accepts them, undamaged (ground truth)."""
-        bins = {b.name: b for b in self.world.scenario.bins}
-        return sum(
-            1
-            for st, spec in zip(self.world.truth(), self.world.active_scenario.objects, strict=True)
-            if st.bin is not None and spec.material in bins[st.bin].accepts and not st.damaged
-        )
+        return delivered(self.world)
 
     def _terms(
         self, action: FloatArray, dt: float, done: bool, points: int = 1
