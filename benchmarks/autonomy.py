@@ -35,6 +35,8 @@ TARGETS = {
     "cluttered": 0.95,
     "dim-light": 0.90,
     "infeasible": 1.0,
+    # Not named by the issue (its "obstacle appears" case): held to the bar of `moving`.
+    "blocked": 0.95,
 }
 
 
