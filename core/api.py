@@ -37,6 +37,7 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
+import numpy.typing as npt
 import tomli_w
 
 from adaptarm.errors import AdaptarmError, ConfigError, SafeStop, SimulationError
@@ -193,8 +194,8 @@ class RunResult:
         }
 
 
-def _percentiles(values: list[float], scale: float = 1.0) -> dict[str, float]:
-    if not values:
+def _percentiles(values: Any, scale: float = 1.0) -> dict[str, float]:
+    if not len(values):
         return {"p50": math.nan, "p99": math.nan}
     arr = np.asarray(values) * scale
     return {"p50": float(np.percentile(arr, 50)), "p99": float(np.percentile(arr, 99))}
@@ -348,7 +349,10 @@ class Session:
         self._graded_obstacles: set[str] = set()
         self._grips: list[tuple[float, float]] = []
         self._margins: list[np.ndarray] = []
-        self._solve_times: list[float] = []
+        # float32 per episode: a long run keeps every solve time (tens of thousands per
+        # default episode), and a list of Python floats cost 32 bytes each (the soak's
+        # memory growth); 4 bytes keep the percentiles exact to the microsecond.
+        self._solve_times: list[npt.NDArray[np.float32]] = []
         self._io: _Recorder | None = None
         self._episode_events: dict[str, Any] = {}
         self._done: set[int] = set()
@@ -623,7 +627,7 @@ class Session:
         r.infeasible += line.get("infeasible", [])
         self._latencies += [float(x) for x in line.get("latencies", [])]
         self._grips += [(float(a), float(b)) for a, b in line.get("grips", [])]
-        self._solve_times += [float(x) for x in line.get("solve_times", [])]
+        self._solve_times.append(np.asarray(line.get("solve_times", []), dtype=np.float32))
         for kind, n in line.get("safety_by_kind", {}).items():
             r.safety_by_kind[kind] = r.safety_by_kind.get(kind, 0) + int(n)
         r.missed_changes += int(line.get("missed_changes", 0))
@@ -719,7 +723,8 @@ class Session:
         r.safety_violations = sum(e.safety_violations for e in eps)
         r.reaction_latency_ms = _percentiles(self._latencies, 1e3)
         r.reactions = len(self._latencies)
-        r.mpc_solve_ms = _percentiles(self._solve_times, 1e3)
+        solves = np.concatenate(self._solve_times) if self._solve_times else np.zeros(0)
+        r.mpc_solve_ms = _percentiles(solves.astype(np.float64), 1e3)
         sim = sum(e.sim_time for e in eps)
         r.wall_time_s = sum(e.wall_time for e in eps)
         r.real_time_factor = sim / r.wall_time_s if r.wall_time_s > 0 else math.nan
