@@ -1661,19 +1661,23 @@ class Supervisor:
         target_T = grasp.T_pregrasp
         self.arm.set_target(PoseTarget.from_matrix(target_T))
         last_move = None
+        planned = est  # the estimate the command in force was planned from
         for _ in range(int(2.0 / self.config.perception_period)):
             t_frame = io.time
             # Over the object the arm hides it from the overhead camera; the wrist camera
-            # looks straight down at it.
+            # looks down at it.
             _, scene = yield from self._perceive(C.WRIST_CAMERA)
             if scene.ok:
                 seen = self._tracked(scene, est, 0.05)
                 if seen is not None:
-                    shift = np.asarray(seen.position)[:2] - np.asarray(est.position)[:2]
+                    est = seen  # the latest sighting (what the refinement starts from)
+                    # Measured from the plan in force, not from the last frame: a push of a
+                    # few cm/s moves the object only 2-4 mm between frames.
+                    shift = np.asarray(seen.position)[:2] - np.asarray(planned.position)[:2]
                     moved = float(np.linalg.norm(shift))
-                    est = seen
-                    self._target = est
                     if moved > self.config.moved_threshold:
+                        planned = est
+                        self._target = est
                         grasp = self._plan_grasp(est, io.sensors().q, alternative)
                         self.arm.set_target(PoseTarget.from_matrix(grasp.T_pregrasp))
                         latency = io.time - t_frame
