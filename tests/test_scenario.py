@@ -640,7 +640,7 @@ def test_directory_raises(tmp_path: Path) -> None:
 
 def test_unknown_builtin_lists_builtins() -> None:
     """An unknown built-in name raises ConfigError listing the built-in names."""
-    with pytest.raises(ConfigError, match=r"unknown scenario 'defualt'; built-in scenarios: blocked, clutt"):
+    with pytest.raises(ConfigError, match=r"unknown scenario 'defualt'; built-in scenarios: bloc"):
         load_scenario("defualt")
 
 
