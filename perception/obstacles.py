@@ -32,6 +32,7 @@ import numpy.typing as npt
 from adaptarm._schema import as_float, as_int
 from adaptarm.perception.camera import RayCache
 from adaptarm.perception.cellmap import CellMap
+from adaptarm.perception.segmentation import Detection
 from adaptarm.perception.selffilter import RobotSelfFilter
 from adaptarm.sim.render import Frame
 from adaptarm.sim.scenario import Scenario
@@ -133,13 +134,14 @@ def _boxes(
 
 
 def tall_obstacles(
-    detections: list[object], config: ObstacleConfig | None = None
-) -> tuple[list[PerceivedObstacle], list[object]]:
-    """Split detections (with ``points``) into obstacles (taller than the rule) and the rest."""
+    detections: list[Detection], config: ObstacleConfig | None = None
+) -> tuple[list[PerceivedObstacle], list[Detection]]:
+    """Split detections into obstacles (taller than the rule) and the rest."""
     cfg = config or ObstacleConfig()
-    obstacles, rest = [], []
+    obstacles: list[PerceivedObstacle] = []
+    rest: list[Detection] = []
     for det in detections:
-        pts = det.points  # type: ignore[attr-defined]
+        pts = det.points
         if len(pts) and float(np.max(pts[:, 2])) > cfg.min_height:
             obstacles.append(PerceivedObstacle.from_points(pts, cfg.margin))
         else:
