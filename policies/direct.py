@@ -47,7 +47,13 @@ from adaptarm.controller.safety import SafetyConfig, SafetyMonitor
 from adaptarm.errors import AdaptarmError, ConfigError
 from adaptarm.models import constants as C
 from adaptarm.models.robot import RobotConfig
-from adaptarm.policies.envs import TRAINING_OBJECTS, EpisodeDraws, delivered, no_render
+from adaptarm.policies.envs import (
+    TRAINING_OBJECTS,
+    EpisodeDraws,
+    delivered,
+    goal_reward,
+    no_render,
+)
 from adaptarm.policies.observation import OBSERVATION_BOUND
 from adaptarm.sim.gripper import GripperCommand
 
@@ -442,12 +448,7 @@ class DirectGoalEnv(DirectEnv):
         self, achieved_goal: npt.ArrayLike, desired_goal: npt.ArrayLike, info: Any
     ) -> Any:
         """Sparse goal reward, batched over leading axes: 0 when reached, else −1."""
-        d = np.linalg.norm(
-            np.asarray(achieved_goal, dtype=np.float64)
-            - np.asarray(desired_goal, dtype=np.float64),
-            axis=-1,
-        )
-        return -(d > self.config.goal_threshold).astype(np.float32)
+        return goal_reward(achieved_goal, desired_goal, self.config.goal_threshold)
 
     def _observe(self) -> Any:
         achieved = self._belief

@@ -191,6 +191,14 @@ def delivered(world: World) -> int:
     )
 
 
+def goal_reward(achieved: npt.ArrayLike, desired: npt.ArrayLike, threshold: float) -> Any:
+    """Sparse goal reward, batched over leading axes: 0 within ``threshold`` [m], else −1."""
+    d = np.linalg.norm(
+        np.asarray(achieved, dtype=np.float64) - np.asarray(desired, dtype=np.float64), axis=-1
+    )
+    return -(d > threshold).astype(np.float32)
+
+
 def no_render(render_mode: str | None) -> None:
     """Reject a render mode: these environments do not render (Gymnasium's ``render_mode``)."""
     if render_mode is not None:
@@ -547,12 +555,7 @@ class ResidualGoalEnv(ResidualEnv):
         Returns:
             Rewards of shape ``(...)`` (a float for a single pair).
         """
-        d = np.linalg.norm(
-            np.asarray(achieved_goal, dtype=np.float64)
-            - np.asarray(desired_goal, dtype=np.float64),
-            axis=-1,
-        )
-        return -(d > self.config.goal_threshold).astype(np.float32)
+        return goal_reward(achieved_goal, desired_goal, self.config.goal_threshold)
 
     def _observe(self) -> Any:
         point = self._point
