@@ -20,7 +20,8 @@ import mujoco
 import numpy as np
 import numpy.typing as npt
 
-from adaptarm.errors import SimulationError
+from adaptarm._schema import as_float
+from adaptarm.errors import ConfigError, SimulationError
 from adaptarm.models import constants as C
 from adaptarm.models.catalog import Catalog, load_catalog
 from adaptarm.models.robot import Q_READY, RobotConfig
@@ -217,6 +218,7 @@ class World:
         #: Simulated time at which each appearing obstacle appeared this episode [s].
         self.appeared: dict[str, float] = {}
         self._lift_time: float | None = None  # first lift of an object this episode [s]
+        self._appear_at: dict[str, float] = {}  # schedule_obstacle's times [s]
         self._touched_obstacle = False
         self._geom_bits_list = self._geom_bits.tolist()
         self._geom_object_list = self._geom_object.tolist()
@@ -292,6 +294,7 @@ class World:
             self.data.mocap_pos[mocap] = np.add(spec.position, HIDDEN_OFFSET)
         self._pending = list(self._appearing)
         self.appeared = {}
+        self._appear_at = {}
         self._lift_time = None
         self._touched_obstacle = False
         mujoco.mj_forward(self.model, self.data)
@@ -365,6 +368,25 @@ class World:
     def _width(self) -> float:
         return float(self.data.ten_length[self._grip_tendon])
 
+    def schedule_obstacle(self, name: str, time: float) -> None:
+        """Make an appearing obstacle appear at simulated ``time`` [s] instead (this episode).
+
+        For tests and interactive use: put an obstacle in the way at a chosen moment.
+
+        Raises:
+            ConfigError: If ``name`` is not an obstacle still waiting to appear, or ``time`` is
+                not finite.
+        """
+        waiting = [spec.name for spec, _ in self._pending]
+        if name not in waiting:
+            raise ConfigError(
+                f"no obstacle {name!r} waiting to appear",
+                field="name",
+                value=name,
+                allowed=", ".join(waiting) or "none waiting",
+            )
+        self._appear_at[name] = as_float(time, field="time")
+
     def _appear(self) -> None:
         """Move in the obstacles whose time (from the start, or from the first lift) has come."""
         t = self.time
@@ -378,12 +400,13 @@ class World:
             self._lift_time = t
         for item in list(self._pending):
             spec, mocap = item
-            start = 0.0
-            if spec.appear_on_lift:
-                if self._lift_time is None:
+            at = self._appear_at.get(spec.name)
+            if at is None:
+                if spec.appear_on_lift and self._lift_time is None:
                     continue
-                start = self._lift_time
-            if t < start + (spec.appear_time or 0.0):
+                start = self._lift_time if spec.appear_on_lift else 0.0
+                at = (start or 0.0) + (spec.appear_time or 0.0)
+            if t < at:
                 continue
             self.data.mocap_pos[mocap] = spec.position
             self._pending.remove(item)

@@ -1,8 +1,9 @@
 """Obstacles that appear: the scenario fields, the world, the watch, the checker, the loop.
 
-The closed-loop test plays ``tests/scenarios/blocked.toml`` with the camera pipeline: a board
-stands up across the carry 0.9 s after the block is lifted; the arm must stop within 100 ms
-of simulated time, plan around it and deliver, touching nothing.
+The closed-loop test plays ``tests/scenarios/blocked.toml`` with the camera pipeline, the board
+scheduled to stand up as the carry starts (``World.schedule_obstacle``), so that it is across
+the path being followed: the arm must stop within 100 ms of simulated time, plan around it and
+deliver, touching nothing.
 """
 
 from __future__ import annotations
@@ -122,20 +123,47 @@ def test_seen_obstacles_block_the_checker_until_cleared():
         )
 
 
-@pytest.fixture(scope="module")
-def blocked_run():
-    session = Session(BLOCKED, seed=0)
+def _play_blocked(**kwargs):
+    """One episode of BLOCKED whose board stands up as the carry starts (on the path ahead).
+
+    Its own timing (0.9 s after the lift) depends on how long the grasp takes; the test
+    schedules it at the carry's first step instead.
+    """
+    scenario = load_scenario(BLOCKED)
+    late = dataclasses.replace(scenario.obstacles[0], appear_time=60.0)
+    session = Session(dataclasses.replace(scenario, obstacles=(late,)), seed=0, **kwargs)
     events = []
     log = session._log
 
     def keep(event):
         events.append(event)
+        carry = event.get("event") == "phase" and event.get("phase") == "transport"
+        if carry and "board" not in session.world.appeared:
+            session.world.schedule_obstacle("board", session.world.time)
         log(event)
 
     session.supervisor._on_event = keep
     record = session.run_episode(0)
+    return session, record, events
+
+
+@pytest.fixture(scope="module")
+def blocked_run():
+    session, record, events = _play_blocked()
     yield session, record, events
     session.close()
+
+
+def test_an_obstacle_can_be_scheduled_and_only_one_that_waits():
+    """schedule_obstacle moves the appearance; unknown or already-appeared names are errors."""
+    with World(load_scenario(BLOCKED), seed=0) as world:
+        world.schedule_obstacle("board", 0.01)
+        world.step(np.zeros(7), n=15)
+        assert abs(world.appeared["board"] - 0.01) < 2e-3
+        with pytest.raises(ConfigError, match="board"):
+            world.schedule_obstacle("board", 1.0)
+        with pytest.raises(ConfigError, match="wall"):
+            world.schedule_obstacle("wall", 1.0)
 
 
 def test_the_arm_stops_for_the_board_within_100_ms_and_goes_around(blocked_run):
@@ -163,9 +191,8 @@ def test_the_board_never_becomes_an_object_to_sort(blocked_run):
 
 def test_without_the_watch_the_arm_runs_into_the_board():
     """The same episode with the watch off: the planned carry goes through the board."""
-    session = Session(BLOCKED, seed=0, supervisor_config={"watch_obstacles": False})
+    session, _, _ = _play_blocked(supervisor_config={"watch_obstacles": False})
     try:
-        session.run_episode(0)
         assert "board" in session.world.appeared
         assert session.world.counters.obstacle_contact_steps > 0
     finally:
