@@ -29,12 +29,13 @@ generator that yields at every decision tick (``decision_period``), so that a le
 
 from __future__ import annotations
 
+import contextlib
 import dataclasses
 import enum
 import itertools
 import math
 from collections import deque
-from collections.abc import Callable, Generator
+from collections.abc import Callable, Generator, Iterator
 from dataclasses import dataclass, field
 from typing import Any, Protocol, TypeVar
 
@@ -867,11 +868,8 @@ class Supervisor:
         if following is None:
             return False
         path, t0 = following
-        held = self._carrying
         t_path = io.time - t0
-        if held is not None:
-            self.checker.attach(held.shape, held.size, object_name=None)
-        try:
+        with self._held_in_checker(self._carrying):
             blocked = next(
                 (
                     t
@@ -880,9 +878,6 @@ class Supervisor:
                 ),
                 None,
             )
-        finally:
-            if held is not None:
-                self.checker.detach()
         if blocked is None:
             return False
         self._hold_here()
@@ -894,6 +889,18 @@ class Supervisor:
         )
         return True
 
+    @contextlib.contextmanager
+    def _held_in_checker(self, held: Any) -> Iterator[None]:
+        """The held object (an estimate, or None: nothing) attached to the checker meanwhile."""
+        if held is None:
+            yield
+            return
+        self.checker.attach(held.shape, held.size, object_name=None)
+        try:
+            yield
+        finally:
+            self.checker.detach()
+
     def _replan(self, q_goal: FloatArray) -> Step[JointPath]:
         """Let the arm stop, then plan and follow a new path to ``q_goal`` around what it saw.
 
@@ -903,22 +910,14 @@ class Supervisor:
         io = self._io
         assert io is not None
         self._blocked = False
-        held = self._carrying
-        settle = io.time + 1.0
-        yield from self._advance(
-            settle - io.time, lambda: float(np.linalg.norm(io.sensors().v)) < 0.02
-        )
-        if held is not None:
-            self.checker.attach(held.shape, held.size, object_name=None)
+        yield from self._advance(1.0, lambda: float(np.linalg.norm(io.sensors().v)) < 0.02)
         try:
-            path = self._plan_path(q_goal)
+            with self._held_in_checker(self._carrying):
+                path = self._plan_path(q_goal)
         except (InfeasibleTask, NoSolutionFound) as err:
             raise InfeasibleTask(
                 "no_collision_free_path", f"no collision-free path around the obstacle seen: {err}"
             ) from err
-        finally:
-            if held is not None:
-                self.checker.detach()
         self._event("replanned", stage=self._phase.value, duration=round(path.duration, 3))
         self.arm.follow(path, io.time)
         return path
@@ -1834,14 +1833,12 @@ class Supervisor:
             return False
         # The held object stays attached to the checker while the path is planned and timed
         # (the timed path's own collision check must see it too).
-        self.checker.attach(est.shape, est.size, object_name=None)
         try:
-            path = self._plan_path(q_above)
+            with self._held_in_checker(est):
+                path = self._plan_path(q_above)
         except InfeasibleTask as err:
             self._report(est, err.code, f"{_label(est)}: {err}")
             return False
-        finally:
-            self.checker.detach()
         self._put_back = None
         self.arm.follow(path, io.time)
         raised = False
@@ -1849,7 +1846,7 @@ class Supervisor:
             yield from self._advance(self.config.decision_period, lambda: self.arm.mode != "path")
             if self._blocked:
                 try:
-                    path = yield from self._replan(q_above)
+                    yield from self._replan(q_above)
                 except InfeasibleTask as err:
                     self._report(est, err.code, f"{_label(est)}: {err}")
                     self._put_back = grasp
