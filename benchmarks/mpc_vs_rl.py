@@ -94,6 +94,57 @@ def _baseline(spec: str, config: DirectConfig) -> tuple[Any, DirectEnv]:
     return cls.load(spec, env=env, device="cpu"), env
 
 
+def _record(
+    method: str,
+    env: Any,
+    episode: tuple[str, str, int],
+    info: dict[str, Any],
+    wall: float,
+    steps: int,
+    *,
+    phases: dict[str, list[int]],
+    place_xy: Any,
+    violations: int,
+    **extra: Any,
+) -> dict[str, Any]:
+    """Grade one played episode from the world's truth, print its line, return its record.
+
+    ``place_xy`` is the release point the placement error is measured from (None: the
+    bin's centre).
+    """
+    name, obj, seed = episode
+    truth = env.world.truth()[0]
+    spec_obj = env.world.active_scenario.objects[0]
+    bin_spec = next(b for b in env.base.bins if spec_obj.material in b.accepts)
+    ref = np.asarray(bin_spec.position if place_xy is None else place_xy)
+    record = {
+        "disturbance": name,
+        "object": obj,
+        "seed": seed,
+        "success": bool(info["is_success"]),
+        "sim_time": float(env.world.time),
+        "wall_time": wall,
+        "steps": steps,
+        "phases": phases,
+        "placement_error": float(np.linalg.norm(truth.position[:2] - ref))
+        if truth.bin == bin_spec.name
+        else None,
+        "peak_force_ratio": float(truth.peak_force / spec_obj.crush_limit(env.world.catalog)),
+        "damaged": bool(truth.damaged),
+        "dropped": bool(truth.dropped),
+        "safety_violations": violations,
+        "error": info.get("error"),
+        **extra,
+    }
+    print(
+        f"  {method:10s} {name:12s} {obj:15s} seed {seed}: "
+        f"{'ok ' if info['is_success'] else 'FAIL'} {env.world.time:5.1f} s sim, "
+        f"{wall:5.1f} s wall",
+        flush=True,
+    )
+    return record
+
+
 def play_direct(
     method: str, spec: str, config: DirectConfig, episodes: list[tuple[str, str, int]]
 ) -> list[dict[str, Any]]:
@@ -120,43 +171,25 @@ def play_direct(
                 held = held or bool(env.world.truth()[0].held)
                 if term or trunc:
                     break
-            truth = env.world.truth()[0]
             spec_obj = env.world.active_scenario.objects[0]
             bin_spec = next(b for b in env.base.bins if spec_obj.material in b.accepts)
-            in_bin = truth.bin == bin_spec.name
+            in_bin = env.world.truth()[0].bin == bin_spec.name
             records.append(
-                {
-                    "disturbance": name,
-                    "object": obj,
-                    "seed": seed,
-                    "success": bool(info["is_success"]),
-                    "sim_time": float(env.world.time),
-                    "wall_time": time.perf_counter() - wall0,
-                    "steps": steps,
-                    "phases": {
+                _record(
+                    method,
+                    env,
+                    (name, obj, seed),
+                    info,
+                    time.perf_counter() - wall0,
+                    steps,
+                    phases={
                         "grasp": [int(closed), int(held)],
                         "transport": [int(held), int(held and in_bin)],
                         "delivery": [int(held and in_bin), int(info["is_success"])],
                     },
-                    "placement_error": float(
-                        np.linalg.norm(truth.position[:2] - np.asarray(bin_spec.position))
-                    )
-                    if in_bin
-                    else None,
-                    "peak_force_ratio": float(
-                        truth.peak_force / spec_obj.crush_limit(env.world.catalog)
-                    ),
-                    "damaged": bool(truth.damaged),
-                    "dropped": bool(truth.dropped),
-                    "safety_violations": int(env.safety.report.total),
-                    "error": info.get("error"),
-                }
-            )
-            print(
-                f"  {method:10s} {name:12s} {obj:15s} seed {seed}: "
-                f"{'ok ' if info['is_success'] else 'FAIL'} {env.world.time:5.1f} s sim, "
-                f"{records[-1]['wall_time']:5.1f} s wall",
-                flush=True,
+                    place_xy=None,
+                    violations=int(env.safety.report.total),
+                )
             )
     finally:
         env.close()
@@ -196,21 +229,16 @@ def play(method: str, spec: str | None, config: EnvConfig, episodes: list[tuple[
                 steps += 1
                 if term or trunc:
                     break
-            truth = env.world.truth()[0]
-            spec_obj = env.world.active_scenario.objects[0]
-            bin_spec = next(b for b in env.base.bins if spec_obj.material in b.accepts)
-            crush = spec_obj.crush_limit(env.world.catalog)
             stats = env.supervisor.stats
             records.append(
-                {
-                    "disturbance": name,
-                    "object": obj,
-                    "seed": seed,
-                    "success": bool(info["is_success"]),
-                    "sim_time": float(env.world.time),
-                    "wall_time": time.perf_counter() - wall0,
-                    "steps": steps,
-                    "phases": {
+                _record(
+                    method,
+                    env,
+                    (name, obj, seed),
+                    info,
+                    time.perf_counter() - wall0,
+                    steps,
+                    phases={
                         p.value: [
                             stats[p].attempts - before[p][0],
                             stats[p].successes - before[p][1],
@@ -218,24 +246,10 @@ def play(method: str, spec: str | None, config: EnvConfig, episodes: list[tuple[
                         for p in (Phase.GRASP, Phase.TRANSPORT, Phase.DELIVERY)
                     },
                     # where the object lies against the release point the supervisor chose
-                    "placement_error": float(
-                        np.linalg.norm(truth.position[:2] - env.supervisor._last_place[:2, 3])
-                    )
-                    if truth.bin == bin_spec.name
-                    else None,
-                    "peak_force_ratio": float(truth.peak_force / crush),
-                    "damaged": bool(truth.damaged),
-                    "dropped": bool(truth.dropped),
-                    "safety_violations": int(env.supervisor.safety.report.total),
-                    "error": info.get("error"),
-                    "grip_memory": env.supervisor.grip_memory.snapshot(),
-                }
-            )
-            print(
-                f"  {method:10s} {name:12s} {obj:15s} seed {seed}: "
-                f"{'ok ' if info['is_success'] else 'FAIL'} {env.world.time:5.1f} s sim, "
-                f"{records[-1]['wall_time']:5.1f} s wall",
-                flush=True,
+                    place_xy=env.supervisor._last_place[:2, 3],
+                    violations=int(env.supervisor.safety.report.total),
+                    grip_memory=env.supervisor.grip_memory.snapshot(),
+                )
             )
     finally:
         env.close()
