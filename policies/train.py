@@ -436,7 +436,13 @@ def build_parser(parser: argparse.ArgumentParser | None = None) -> argparse.Argu
     p.add_argument("--seed", type=int, default=d.seed)
     p.add_argument("--out", required=True, help="output folder")
     p.add_argument("--resume", action="store_true", help="continue from the newest checkpoint")
-    p.add_argument("--algo", choices=ALGOS, default=d.algo)
+    p.add_argument(
+        "--algo",
+        choices=ALGOS,
+        default=d.algo,
+        help="residual-sac: a residual over the supervisor; sac, sac-her, ddpg-her: from "
+        "scratch, the policy drives the arm itself (adaptarm/Direct-v0, DirectGoal-v0)",
+    )
     p.add_argument(
         "--disturbances",
         default="nominal",
