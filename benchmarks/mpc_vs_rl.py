@@ -71,6 +71,7 @@ def _actor(method: str, spec: str | None) -> Any:
             return policy.action_at(env._point).astype(np.float32)
 
         act.reset = policy.reset  # type: ignore[attr-defined]
+        act.adapt_grip = policy.adapt_grip  # type: ignore[attr-defined]
         return act
     raise ValueError(f"unknown method {method!r}")
 
@@ -199,22 +200,18 @@ def play_direct(
 def play(method: str, spec: str | None, config: EnvConfig, episodes: list[tuple[str, str, int]]):
     """Play ``episodes`` (disturbance, object, seed) with one method; one record each.
 
-    A method named ``...+adapt`` runs with the supervisor's online grip adaptation: its memory
-    is kept from episode to episode and forgotten where the disturbance changes (each
-    disturbance is a world the robot works in for its episodes).
+    A method named ``...+adapt`` runs with the supervisor's online grip adaptation, and so
+    does ``mpc+rl`` with a policy trained over it (as ``--controller mpc+rl`` runs it): the
+    environment keeps the memory from episode to episode and forgets it where the
+    disturbance changes (each disturbance is a world the robot works in for its episodes).
     """
-    adapt = method.endswith("+adapt")
     act = _actor(method.removesuffix("+adapt"), spec)
-    if adapt:
+    if method.endswith("+adapt") or getattr(act, "adapt_grip", False):
         config = dataclasses.replace(config, adapt_grip=True)
     env = ResidualEnv(config)
     records = []
-    world = None
     try:
         for name, obj, seed in episodes:
-            if name != world:
-                env.supervisor.grip_memory.reset()
-                world = name
             env.reset(seed=seed, options={"disturbance": name, "objects": (obj,)})
             if hasattr(act, "reset"):
                 act.reset()

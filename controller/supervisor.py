@@ -429,12 +429,16 @@ class DecisionPoint:
         phase: The current phase.
         sensors: The sensor readings now.
         target: The estimate of the object being handled, if any.
+        grip_scale: What the online grip memory has learned of the target's material: its
+            mass and friction scales against the catalog's (1, 1 with no target, no evidence
+            or ``adapt_grip`` off).
     """
 
     time: float
     phase: Phase
     sensors: SensorReadings
     target: Any
+    grip_scale: tuple[float, float] = (1.0, 1.0)
 
 
 @dataclass(frozen=True)
@@ -694,7 +698,9 @@ class Supervisor:
                 end += dt  # the MPC holds after solver failures: the move's time is paused
             if io.time >= self._next_decision:
                 self._next_decision = io.time + self.config.decision_period
-                residual = yield DecisionPoint(io.time, self._phase, s, self._target)
+                residual = yield DecisionPoint(
+                    io.time, self._phase, s, self._target, self._grip_scale()
+                )
                 if residual is not None:
                     self._residual = residual
 
@@ -820,6 +826,13 @@ class Supervisor:
         self.checker.set_perceived_obstacles(self.seen_obstacles)
         self._event("obstacle_seen", source=source, obstacles=[o.to_dict() for o in new])
         return True
+
+    def _grip_scale(self) -> tuple[float, float]:
+        """The grip memory's (mass, friction) scales of the target's material."""
+        if self._target is None:
+            return (1.0, 1.0)
+        material = str(self._target.material)
+        return (self.grip_memory.mass_scale(material), self.grip_memory.friction_scale(material))
 
     def _watch_step(self) -> None:
         """The obstacle watch, once per physics step: a look is due, or its result is ready.

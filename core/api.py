@@ -296,6 +296,24 @@ class Session:
         self.controller = controller
         self.planned_episodes = episodes
         self.supervisor_config = _supervisor_config(supervisor_config)
+        self.residual = None
+        if controller == "mpc+rl":
+            try:
+                from adaptarm.policies.residual import load_default_policy
+            except ImportError as err:
+                raise ConfigError(
+                    "the mpc+rl controller needs the policies package (torch and "
+                    "stable-baselines3)",
+                    field="controller",
+                    value=controller,
+                    allowed="mpc",
+                ) from err
+            self.residual = load_default_policy()
+            if self.residual.adapt_grip:
+                # It was trained over the online grip memory: it runs with it.
+                self.supervisor_config = dataclasses.replace(
+                    self.supervisor_config, adapt_grip=True
+                )
         _check_periods(self.supervisor_config, self.scenario.sim.timestep)
         self.world = World(self.scenario, seed=seed)
         self.events: EventLog | None = None
@@ -331,19 +349,6 @@ class Session:
         # Above the injected faults: a solver failure is retried, then stops safely (it is
         # never an object's out_of_reach). GuardedIk is a duck-typed IkSolver (same solve()).
         self.supervisor.ik = GuardedIk(self.supervisor.ik, self.watchdog)  # type: ignore[assignment]
-        self.residual = None
-        if controller == "mpc+rl":
-            try:
-                from adaptarm.policies.residual import load_default_policy
-            except ImportError as err:
-                raise ConfigError(
-                    "the mpc+rl controller needs the policies package (torch and "
-                    "stable-baselines3)",
-                    field="controller",
-                    value=controller,
-                    allowed="mpc",
-                ) from err
-            self.residual = load_default_policy()
         self.result = RunResult(out=self.out)
         self._latencies: list[float] = []
         self._graded_obstacles: set[str] = set()

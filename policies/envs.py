@@ -132,7 +132,11 @@ class EnvConfig:
         reward: Reward scales.
         adapt_grip: The supervisor learns each material's mass and friction online
             (:class:`~adaptarm.controller.adaptation.GripMemory`), kept across this
-            environment's episodes until ``supervisor.grip_memory.reset()``.
+            environment's episodes while the disturbance stays the same, forgotten where
+            it changes (each disturbance is a world the robot works in for its episodes).
+        world_episodes: Episodes in a row that keep the drawn disturbance (the world): with
+            ``adapt_grip``, the memory then meets a world it has already learned from, as
+            in a run of many episodes. 1: a new draw every episode.
     """
 
     scenario: str = "default"
@@ -148,9 +152,11 @@ class EnvConfig:
     action: ActionConfig = field(default_factory=ActionConfig)
     reward: RewardConfig = field(default_factory=RewardConfig)
     adapt_grip: bool = False
+    world_episodes: int = 1
 
     def __post_init__(self) -> None:
         as_bool(self.adapt_grip, field="adapt_grip")
+        as_int(self.world_episodes, field="world_episodes", lo=1)
         for name in ("episode_time", "decision_period", "goal_threshold"):
             as_float(getattr(self, name), field=name, positive=True)
         as_int(self.action_repeat, field="action_repeat", lo=1)
@@ -348,6 +354,7 @@ class ResidualEnv(gym.Env[Float32Array, Float32Array]):
             physics_dt=self.world.timestep,
         )
         self.disturbance = "nominal"
+        self._same_world = 0  # episodes the drawn disturbance is still kept for
         self._gen: EpisodeGenerator | None = None
         self._point: DecisionPoint | None = None
         self._last_action = np.zeros(ACTION_SIZE)
@@ -371,8 +378,15 @@ class ResidualEnv(gym.Env[Float32Array, Float32Array]):
         """
         super().reset(seed=seed)
         self._close_episode()
-        options = options or {}
+        options = dict(options or {})
+        if self._same_world > 0 and "disturbance" not in options:
+            options["disturbance"] = self.disturbance
+            self._same_world -= 1
+        else:
+            self._same_world = self.config.world_episodes - 1
         self.world, objects, name, world_seed = self.draws.draw(self.np_random, options)
+        if name != self.disturbance:
+            self.supervisor.grip_memory.reset()  # another world: what was learned is moot
         self.disturbance = name
         if self._perception_factory is not None:
             self.supervisor.perception = self._perception_factory(self.world)

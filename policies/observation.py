@@ -26,6 +26,9 @@ target size            3     perceived size / SIZE_SCALE (padded with 0)
 target shape           4     one-hot of box, cylinder, sphere; lying flag
 target material        M     one-hot over the catalog's materials (sorted)
 target confidence      1     in [0, 1]
+grip memory            2     the online grip memory's mass and friction scales of the
+                             target's material, minus 1 (0, 0 without evidence or with
+                             ``adapt_grip`` off)
 last residual          6     the action in force now, in [-1, 1]
 =====================  ====  ===================================================
 """
@@ -75,7 +78,7 @@ class ObservationBuilder:
         self._q_half = 0.5 * (np.asarray(limits.q_max) - np.asarray(limits.q_min))
         self._v_max = np.asarray(limits.v_max, dtype=np.float64)
         self.size = 7 + 7 + 1 + 2 + 6 + 2 + len(_PHASES) + 1 + 1 + 3 + 2 + 3 + 4
-        self.size += len(self.materials) + 1 + ACTION_SIZE
+        self.size += len(self.materials) + 1 + 2 + ACTION_SIZE
 
     def build(self, point: DecisionPoint, last_action: npt.ArrayLike | None = None) -> Float32Array:
         """The observation at ``point``.
@@ -99,6 +102,7 @@ class ObservationBuilder:
             _one_hot(_PHASES.index(point.phase), len(_PHASES)),
             np.array([point.time / TIME_SCALE]),
             self._target(point.target),
+            np.asarray(point.grip_scale, dtype=np.float64) - 1.0,
             _action(last_action),
         ]
         obs = np.concatenate(parts)

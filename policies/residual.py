@@ -136,6 +136,8 @@ class ResidualPolicy:
         materials: The material one-hot order it was trained with.
         action_repeat: Decision points each action is held for, as in the environment it was
             trained in (``EnvConfig.action_repeat``).
+        adapt_grip: It was trained over the supervisor's online grip memory
+            (``EnvConfig.adapt_grip``), so it runs with the memory on.
 
     Raises:
         ConfigError: If the tensors do not fit the architecture.
@@ -149,12 +151,14 @@ class ResidualPolicy:
         action: ActionConfig,
         materials: tuple[str, ...],
         action_repeat: int = 1,
+        adapt_grip: bool = False,
     ) -> None:
         if not (isinstance(action_repeat, int) and action_repeat >= 1):
             raise ConfigError(
                 "a whole number ≥ 1", field="action_repeat", value=action_repeat, allowed="≥ 1"
             )
         self.action_repeat = action_repeat
+        self.adapt_grip = bool(adapt_grip)
         self.builder = ObservationBuilder(materials)
         self.action = action
         self.net_arch = tuple(net_arch)
@@ -174,13 +178,16 @@ class ResidualPolicy:
         self._held = 0
 
     @classmethod
-    def from_sb3(cls, model: Any, action: ActionConfig, action_repeat: int = 1) -> ResidualPolicy:
+    def from_sb3(
+        cls, model: Any, action: ActionConfig, action_repeat: int = 1, adapt_grip: bool = False
+    ) -> ResidualPolicy:
         """The run-time policy of an SB3 SAC model trained on :class:`ResidualEnv`.
 
         Args:
             model: The SB3 ``SAC``.
             action: The environment's action scaling.
             action_repeat: The environment's action repeat.
+            adapt_grip: The environment's ``adapt_grip``.
 
         Returns:
             The policy (a copy of the actor's weights).
@@ -197,6 +204,7 @@ class ResidualPolicy:
             action=action,
             materials=ObservationBuilder().materials,
             action_repeat=action_repeat,
+            adapt_grip=adapt_grip,
         )
 
     def reset(self) -> None:
@@ -250,6 +258,7 @@ def save_policy(policy: ResidualPolicy, path: str | Path) -> Path:
         "materials": list(policy.builder.materials),
         "action": dataclasses.asdict(policy.action),
         "action_repeat": policy.action_repeat,
+        "adapt_grip": policy.adapt_grip,
         "state_dict": {k: v.clone() for k, v in policy._actor.state_dict().items()},
     }
     tmp = path.with_suffix(path.suffix + ".tmp")
@@ -310,22 +319,23 @@ def load_policy(path: str | Path) -> ResidualPolicy:
             field="policy",
             value=str(path),
         ) from err
-    policy = ResidualPolicy(
+    size = ObservationBuilder(materials).size
+    if size != payload.get("obs_size"):
+        raise ConfigError(
+            f"{path}: the policy observes {payload.get('obs_size')} numbers, this version "
+            f"builds {size}; {fix}",
+            field="obs_size",
+            value=payload.get("obs_size"),
+            allowed=str(size),
+        )
+    return ResidualPolicy(
         state,
         net_arch=net_arch,
         action=action,
         materials=materials,
         action_repeat=int(payload.get("action_repeat", 1)),
+        adapt_grip=bool(payload.get("adapt_grip", False)),
     )
-    if policy.builder.size != payload.get("obs_size"):
-        raise ConfigError(
-            f"{path}: the policy observes {payload.get('obs_size')} numbers, this version "
-            f"builds {policy.builder.size}; {fix}",
-            field="obs_size",
-            value=payload.get("obs_size"),
-            allowed=str(policy.builder.size),
-        )
-    return policy
 
 
 def default_policy_path() -> Path:

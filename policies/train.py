@@ -378,7 +378,9 @@ def train(env_config: Any, cfg: TrainConfig, out: str | Path, *, resume: bool = 
         model.save(out / "model.zip")
         model.save_replay_buffer(out / "replay_buffer.pkl")
         if cfg.algo == "residual-sac":
-            policy = ResidualPolicy.from_sb3(model, env_config.action, env_config.action_repeat)
+            policy = ResidualPolicy.from_sb3(
+                model, env_config.action, env_config.action_repeat, env_config.adapt_grip
+            )
             save_policy(policy, out / "policy.pt")
         print(
             f"trained {remaining} steps in {wall:.0f} s ({remaining / max(wall, 1e-9):.1f} "
@@ -400,7 +402,11 @@ class _Parser(argparse.ArgumentParser):
 
 
 def export_policy(
-    model_zip: str | Path, out: str | Path, action: Any = None, action_repeat: int = 1
+    model_zip: str | Path,
+    out: str | Path,
+    action: Any = None,
+    action_repeat: int = 1,
+    adapt_grip: bool = False,
 ) -> Path:
     """Write the run-time policy (``policy.pt``) of a residual checkpoint or final model.
 
@@ -411,6 +417,7 @@ def export_policy(
         action: The environment's :class:`~adaptarm.policies.action.ActionConfig` (default:
             the default one, as ``adaptarm train`` uses).
         action_repeat: The environment's action repeat (``--action-repeat``).
+        adapt_grip: The environment's ``adapt_grip`` (``--adapt-grip``).
 
     Returns:
         The path written.
@@ -421,7 +428,7 @@ def export_policy(
     from adaptarm.policies.residual import ResidualPolicy, save_policy
 
     model = SAC.load(model_zip, device="cpu")
-    policy = ResidualPolicy.from_sb3(model, action or ActionConfig(), action_repeat)
+    policy = ResidualPolicy.from_sb3(model, action or ActionConfig(), action_repeat, adapt_grip)
     return save_policy(policy, out)
 
 
@@ -457,6 +464,17 @@ def build_parser(parser: argparse.ArgumentParser | None = None) -> argparse.Argu
     )
     p.add_argument("--decision-period", type=float, default=0.04, help="[s]")
     p.add_argument("--action-repeat", type=int, default=1, help="decision points per env step")
+    p.add_argument(
+        "--adapt-grip",
+        action="store_true",
+        help="train over the supervisor's online grip memory (the policy then runs with it)",
+    )
+    p.add_argument(
+        "--world-episodes",
+        type=int,
+        default=1,
+        help="episodes in a row that keep the drawn disturbance (the memory's world)",
+    )
     p.add_argument("--eval-freq", type=int, default=d.eval_freq)
     p.add_argument("--eval-episodes", type=int, default=d.eval_episodes)
     p.add_argument("--checkpoint-freq", type=int, default=d.checkpoint_freq)
@@ -496,6 +514,16 @@ def run_from_args(args: argparse.Namespace) -> int:
             "decision_period": args.decision_period,
             "action_repeat": args.action_repeat,
         }
+        if args.adapt_grip or args.world_episodes != 1:
+            if args.algo != "residual-sac":
+                raise ConfigError(
+                    "--adapt-grip and --world-episodes are options of the residual",
+                    field="algo",
+                    value=args.algo,
+                    allowed="residual-sac",
+                )
+            env_kwargs["adapt_grip"] = args.adapt_grip
+            env_kwargs["world_episodes"] = args.world_episodes
         env_kwargs["action"] = ActionConfig(
             max_tcp_offset=args.max_tcp_offset,
             max_yaw=args.max_yaw,

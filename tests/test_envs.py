@@ -8,6 +8,7 @@ supervisor, a grip-force action).
 from __future__ import annotations
 
 import dataclasses
+import types
 
 import gymnasium as gym
 import numpy as np
@@ -216,6 +217,7 @@ def test_step_before_reset_raises():
         ({"decision_period": 0.0}, "decision_period"),
         ({"objects_per_episode": 4}, "objects_per_episode"),
         ({"action_repeat": 0}, "action_repeat"),
+        ({"world_episodes": 0}, "world_episodes"),
     ],
 )
 def test_env_config_rejects_bad_values(kwargs, match):
@@ -249,3 +251,36 @@ def test_disturbances_change_the_world_not_the_model():
     assert all(o.pushes for o in disturbance("moving").apply(base).objects)
     with pytest.raises(ConfigError, match="unknown disturbance"):
         disturbance("gremlins")
+
+
+def test_world_episodes_keep_the_disturbance_and_the_memory_until_it_changes():
+    """The drawn disturbance holds for world_episodes resets, the memory until it changes.
+
+    The observation carries the memory's scales of the target.
+    """
+    cfg = dataclasses.replace(
+        SHORT, disturbances=tuple(DISTURBANCE_NAMES), world_episodes=3, adapt_grip=True
+    )
+    e = ResidualEnv(cfg)
+    memory = e.supervisor.grip_memory
+    try:
+        names, kept = [], []
+        for k in range(6):
+            _, info = e.reset(seed=100 if k == 0 else None)
+            names.append(info["disturbance"])
+            kept.append(memory.weighings.get("wood", 0))
+            memory.weighed("wood", 0.1, 0.15)  # as if a lift had weighed a heavy block
+        assert names[0] == names[1] == names[2] != names[3] == names[4] == names[5]
+        assert kept == [0, 1, 2, 0, 1, 2]
+        # the supervisor hands the memory's scales of its target to the decision point ...
+        e.supervisor._target = types.SimpleNamespace(material="wood")
+        scales = e.supervisor._grip_scale()
+        assert scales == (memory.mass_scale("wood"), memory.friction_scale("wood"))
+        assert scales[0] > 1.0
+        e.supervisor._target = None
+        assert e.supervisor._grip_scale() == (1.0, 1.0)
+        # ... and the observation carries them, minus 1, before the last residual
+        obs = e.builder.build(dataclasses.replace(e._point, grip_scale=(scales[0], 0.5)))
+        np.testing.assert_allclose(obs[-8:-6], [scales[0] - 1.0, -0.5], rtol=1e-6)
+    finally:
+        e.close()

@@ -89,11 +89,14 @@ def test_policy_holds_each_action_for_the_action_repeat(env, zero_model):
 
 def test_policy_file_round_trip(tmp_path, zero_model):
     """save_policy then load_policy gives a policy with the same actions."""
-    policy = ResidualPolicy.from_sb3(zero_model, ActionConfig(max_grip_force=3.0), 12)
+    policy = ResidualPolicy.from_sb3(zero_model, ActionConfig(max_grip_force=3.0), 12, True)
     path = save_policy(policy, tmp_path / "p.pt")
     loaded = load_policy(path)
     assert loaded.action == ActionConfig(max_grip_force=3.0)
     assert loaded.action_repeat == 12
+    assert loaded.adapt_grip is True
+    plain = load_policy(save_policy(ResidualPolicy.from_sb3(zero_model, ActionConfig()), path))
+    assert plain.adapt_grip is False
     for k, v in policy._actor.state_dict().items():
         assert torch.equal(v, loaded._actor.state_dict()[k])
 
@@ -113,6 +116,12 @@ def test_truncated_foreign_and_missing_policy_files_are_config_errors(tmp_path, 
         load_policy(tmp_path / "absent.pt")
     with pytest.raises(ConfigError, match="do not fit"):
         ResidualPolicy({}, net_arch=(16, 16), action=ActionConfig(), materials=("wood",))
+    # a file of an older observation layout names the size it has and the size it needs
+    old = torch.load(path, weights_only=True)
+    old["obs_size"] -= 2
+    torch.save(old, tmp_path / "old.pt")
+    with pytest.raises(ConfigError, match=r"obs_size.*retrain"):
+        load_policy(tmp_path / "old.pt")
 
 
 @pytest.mark.skipif(not default_policy_path().is_file(), reason="no shipped policy yet")
@@ -120,6 +129,16 @@ def test_shipped_policy_loads():
     """The shipped weights file loads through the safe loader."""
     policy = load_default_policy()
     assert policy.builder.size > 0
+    # it was trained over the online grip memory, and `--controller mpc+rl` turns it on
+    assert policy.adapt_grip
+    from adaptarm.api import Session
+
+    session = Session("default", episodes=1, controller="mpc+rl")
+    try:
+        assert session.supervisor_config.adapt_grip
+        assert session.supervisor.grip_memory.config.enabled
+    finally:
+        session.close()
 
 
 @pytest.fixture(scope="module")
