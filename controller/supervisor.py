@@ -106,6 +106,8 @@ INFEASIBLE_CODES = EXPECTED_CODES
 MOVED_RETRIES = 2
 #: The wrist camera's motion window in a descent [s] (see ``Supervisor._descend``).
 DESCENT_WINDOW = 0.5
+#: Physics steps in a row the rangefinder must miss the object for it to count as gone.
+LEFT_STEPS = 5
 #: Largest distance [m] of a class-uncertain wrist detection from the tracked target for it to
 #: be the target (see ``Supervisor._tracked``); neighbours' centres are ≥ 4 cm away.
 WRIST_MATCH = 0.02
@@ -616,6 +618,7 @@ class Supervisor:
         self._lift_slips = 0
         #: Force change [N] that stopped the last descent to a grasp, or None.
         self._descent_contact: float | None = None
+        self._object_left = False  # the rangefinder lost the object in the blind descent
         self._neighbours: list[Neighbour] = []
         self._q_lo = np.asarray(self.limits.q_min)
         self._q_hi = np.asarray(self.limits.q_max)
@@ -1379,45 +1382,29 @@ class Supervisor:
             self._target = est
             grasp = self._plan_grasp(est, io.sensors().q, alternative)
             yield from self._move_tcp(PoseTarget.from_matrix(grasp.T_pregrasp), 1.0)
-        for _ in range(3):
-            est, moved_to = yield from self._descend(est, grasp, alternative)
-            if moved_to is None:
+        for lost in range(3):
+            closing = yield from self._descend_and_close(est, grasp, alternative)
+            if closing is None:
+                return None
+            est, grasp, force, left = closing
+            if not left:
                 break
-            # The object moved under the hand: up to its new pre-grasp, settle over it again.
-            grasp = moved_to
-            yield from self._move_tcp(PoseTarget.from_matrix(grasp.T_pregrasp), 1.5)
-            est = yield from self._track_over(est, grasp, alternative)
+            # The rangefinder lost the object under the hand (pushed or rolled away while the
+            # fingers hid it): open, and look for it from the pre-grasp with the wrist camera.
+            self._event("object_left", stage=left, attempt=lost)
+            self._set_grip(GripperCommand(width=grasp.opening, force=open_force, speed=0.1))
+            found = yield from self._track_over(est, grasp, alternative)
+            if found is est:  # not seen again from above: the retry looks with both cameras
+                self._event("grasp_failed", stage=left, reason="object_left")
+                return None
+            est = found
             grasp = self._plan_grasp(est, io.sensors().q, alternative)
+            yield from self._move_tcp(PoseTarget.from_matrix(grasp.T_pregrasp), 1.5)
         else:
-            self._event("grasp_failed", stage="descent", reason="the object kept moving")
+            self._event("grasp_failed", stage="closing", reason="the object kept leaving")
             return None
-        if self._descent_contact is not None:
-            # The open hand met something on the way down (the object is not where it was
-            # seen, or a finger landed on it): pressing on would crush it. Back up; the retry
-            # looks again.
-            self._event(
-                "grasp_failed", stage="descent", reason="contact", force=self._descent_contact
-            )
-            yield from self._line(grasp.T_pregrasp, self.config.lift_speed, tolerance=0.01)
-            return None
-        force = self._grip_force(est, grasp)
-        # An object that slipped out on a lift has less friction than the catalog says: each
-        # such slip doubles the squeeze, kept within 80 % of the crush limit. With the grip
-        # memory the slip has lowered the material's friction estimate instead, which raises
-        # the squeeze through the grip model (and is remembered for the next object).
-        memory = self.grip_memory
-        boost = 1.0 if memory.config.enabled else 2.0**self._lift_slips
-        force = float(
-            np.clip(
-                boost * force + self._residual.grip_force,
-                self.config.grasp_force_floor,
-                self._squeeze_cap(est),
-            )
-        )
-        self._outcome.grip_forces.append((force, self._held_crush))
-        self._set_grip(GripperCommand(width=0.0, force=force, speed=0.1), squeeze=True)
-        yield from self._advance(1.2, lambda: self._closed(force))
         yield from self._advance(0.1)
+        memory = self.grip_memory
         s = io.sensors()
         if not self._holding(s, force):
             self._event(
@@ -1456,6 +1443,71 @@ class Supervisor:
         self._event("grasped", force=force, width=s.gripper_width)
         return grasp
 
+    def _descend_and_close(
+        self, est: Any, grasp: Grasp, alternative: bool
+    ) -> Step[tuple[Any, Grasp, float, str] | None]:
+        """Descend (following the object when it moves) and close the hand on it.
+
+        Returns ``(estimate, grasp, squeeze force, left)``: ``left`` is ``""`` when the hand
+        closed, or the stage (``"descent"``, ``"closing"``) at which the rangefinder showed the
+        object gone from under the hand (the hand then stops there, open or closing); None
+        when the attempt failed (reported).
+        """
+        io = self._io
+        assert io is not None
+        for _ in range(3):
+            est, moved_to = yield from self._descend(est, grasp, alternative)
+            if self._object_left:
+                return est, grasp, 0.0, "descent"
+            if moved_to is None:
+                break
+            # The object moved under the hand: up to its new pre-grasp, settle over it again.
+            grasp = moved_to
+            yield from self._move_tcp(PoseTarget.from_matrix(grasp.T_pregrasp), 1.5)
+            est = yield from self._track_over(est, grasp, alternative)
+            grasp = self._plan_grasp(est, io.sensors().q, alternative)
+        else:
+            self._event("grasp_failed", stage="descent", reason="the object kept moving")
+            return None
+        if self._descent_contact is not None:
+            # The open hand met something on the way down (the object is not where it was
+            # seen, or a finger landed on it): pressing on would crush it. Back up; the retry
+            # looks again.
+            self._event(
+                "grasp_failed", stage="descent", reason="contact", force=self._descent_contact
+            )
+            yield from self._line(grasp.T_pregrasp, self.config.lift_speed, tolerance=0.01)
+            return None
+        force = self._grip_force(est, grasp)
+        # An object that slipped out on a lift has less friction than the catalog says: each
+        # such slip doubles the squeeze, kept within 80 % of the crush limit. With the grip
+        # memory the slip has lowered the material's friction estimate instead, which raises
+        # the squeeze through the grip model (and is remembered for the next object).
+        memory = self.grip_memory
+        boost = 1.0 if memory.config.enabled else 2.0**self._lift_slips
+        force = float(
+            np.clip(
+                boost * force + self._residual.grip_force,
+                self.config.grasp_force_floor,
+                self._squeeze_cap(est),
+            )
+        )
+        self._outcome.grip_forces.append((force, self._held_crush))
+        self._set_grip(GripperCommand(width=0.0, force=force, speed=0.1), squeeze=True)
+        left = self._left_watch(est)
+        gone = False
+
+        def closed_or_left() -> bool:
+            nonlocal gone
+            gone = left()
+            return gone or self._closed(force)
+
+        yield from self._advance(1.2, closed_or_left)
+        if gone:
+            self._hold_here()
+            return est, grasp, force, "closing"
+        return est, grasp, force, ""
+
     def _descend(self, est: Any, grasp: Grasp, alternative: bool) -> Step[tuple[Any, Any]]:
         """The straight descent to the grasp, watched by the wrist camera.
 
@@ -1472,6 +1524,7 @@ class Supervisor:
         self.arm.set_target(line, min(self._speed(), 1.0))
         reached = self._arrival(line, 0.002)
         self._descent_contact = None
+        self._object_left = False
         touch = self._touch_watch(0.1, self.config.descent_contact_force)
 
         def arrived() -> bool:
@@ -1487,12 +1540,13 @@ class Supervisor:
         end = io.time + line.duration + 1.5
         period = max(self.config.perception_period - self.config.perception_delay, 0.0)
         recent: list[tuple[float, FloatArray]] = []  # (frame time, seen xy) this descent
+        blind = False
 
         while io.time < end and not arrived():
             s = io.sensors()
             tcp_z = float(self.arm.mpc.tcp_pose(s.q, s.gripper_width).translation[2])
             if tcp_z < watch_above:
-                yield from self._advance(end - io.time, arrived)
+                blind = True
                 break
             t_frame = io.time
             _, scene = yield from self._perceive(C.WRIST_CAMERA)
@@ -1523,6 +1577,18 @@ class Supervisor:
                         self._event("target_moved", moved=moved, latency=latency, stage="descent")
                         return seen, regrasp
             yield from self._advance(period, arrived)
+        if blind:
+            # The rest is blind (the fingers hide the object): the rangefinder watches.
+            left = self._left_watch(est)
+
+            def arrived_or_left() -> bool:
+                if left():
+                    self._object_left = True
+                    self._hold_here()
+                    return True
+                return arrived()
+
+            yield from self._advance(end - io.time, arrived_or_left)
         return est, None
 
     def _squeeze_cap(self, est: Any) -> float:
@@ -1636,23 +1702,35 @@ class Supervisor:
         return best
 
     def _approach(self, est: Any, q_pre: FloatArray, alternative: bool) -> Step[Any]:
-        """Follow the path to the pre-grasp while the overhead camera watches the object.
+        """Follow the path to the pre-grasp while the cameras watch the object.
 
-        When the object moves by more than ``moved_threshold``, the path is abandoned and the MPC
-        takes over toward the new pre-grasp at once (the first corrected command).
+        The overhead camera looks first; when its frame does not show the object (arriving over
+        it, the arm hides it), the next frame is the wrist camera's, and so on while that one
+        sees it — the hand-over that left pushes at the end of the approach unseen for up to
+        0.6 s. When the object moves by more than ``moved_threshold``, the path is abandoned
+        and the MPC takes over toward the new pre-grasp at once (the first corrected command).
         """
         io = self._io
         assert io is not None
         path = self._plan_path(q_pre)
         self.arm.follow(path, io.time)
         period = max(self.config.perception_period - self.config.perception_delay, 0.0)
+        camera = C.OVERHEAD_CAMERA
         while self.arm.mode == "path":
             yield from self._advance(period, lambda: self.arm.mode != "path")
             if self.arm.mode != "path":
                 break
-            _, scene = yield from self._perceive()
-            seen = self._nearest(scene, est, 0.15) if scene.ok else None
+            _, scene = yield from self._perceive(camera)
+            if not scene.ok:
+                seen = None
+            elif camera == C.WRIST_CAMERA:
+                seen = self._tracked(scene, est, 0.05)
+            else:
+                seen = self._nearest(scene, est, 0.15)
             if seen is None:
+                # the other camera next: the one that showed it last may have lost it
+                other = C.WRIST_CAMERA if camera == C.OVERHEAD_CAMERA else C.OVERHEAD_CAMERA
+                camera = other
                 continue
             moved = float(
                 np.linalg.norm(np.asarray(seen.position)[:2] - np.asarray(est.position)[:2])
@@ -1662,7 +1740,7 @@ class Supervisor:
                 self._target = est
                 grasp = self._plan_grasp(est, io.sensors().q, alternative)
                 self.arm.set_target(PoseTarget.from_matrix(grasp.T_pregrasp))
-                self._event("target_moved", moved=moved, stage="approach")
+                self._event("target_moved", moved=moved, stage="approach", camera=camera)
                 break
         return est
 
@@ -1933,6 +2011,35 @@ class Supervisor:
         self._held_crush = math.inf
         yield from self._advance(0.5, lambda: io.sensors().gripper_width > width - 0.002)
         yield from self._retreat_open()
+
+    def _left_watch(self, est: Any) -> Callable[[], bool]:
+        """A check for `_advance`: True once the rangefinder shows the object gone from the hand.
+
+        Below the object's top the fingers hide it from the wrist camera, and the hand closes
+        blind; the rangefinder looks down the approach axis from the palm and sees the object's
+        top there. When for ``LEFT_STEPS`` physics steps in a row it reads deeper than that top
+        by more than half the object's height (the ray passes the object: pushed away or
+        rolled), the object has left the hand's reach. Invalid readings are skipped (a dropped
+        rangefinder never stops a grasp).
+        """
+        io = self._io
+        assert io is not None
+        height = object_height(est.shape, est.size, est.lying)
+        top = float(est.position[2]) + 0.5 * height
+        margin = max(0.5 * height, 0.01)
+        above_tcp = C.HAND_TCP_Z - C.RANGE_SITE_Z
+        count = [0]
+
+        def left() -> bool:
+            r = io.sensors()
+            if not r.proximity_valid or not math.isfinite(r.proximity):
+                return False
+            origin_z = float(self.arm.mpc.tcp_pose(r.q, r.gripper_width).translation[2])
+            origin_z += above_tcp
+            count[0] = count[0] + 1 if r.proximity > origin_z - top + margin else 0
+            return count[0] >= LEFT_STEPS
+
+        return left
 
     def _touch_watch(self, settle: float, threshold: float) -> Callable[[], float | None]:
         """A check for `_advance`: the wrist force change [N] once it shows a touch, else None.

@@ -36,6 +36,10 @@ RIGHT_PAD_GEOM: Final = "right_pad"
 LEFT_PAD_SITE: Final = "left_pad_site"
 RIGHT_PAD_SITE: Final = "right_pad_site"
 RANGE_SITE: Final = "proximity"
+#: Height of the rangefinder's origin (the palm) in the hand frame, along the approach axis [m].
+RANGE_SITE_Z: Final = 0.066
+#: Height of the TCP in the hand frame (the URDF's ``panda_hand_tcp_joint``) [m].
+HAND_TCP_Z: Final = 0.1034
 GRIPPER_TENDON: Final = "gripper_width"
 GRIPPER_ACTUATOR: Final = "gripper"
 ARM_ACTUATORS: Final = tuple(f"{j}_motor" for j in ARM_JOINTS)

@@ -319,7 +319,9 @@ def build_robot_spec(config: RobotConfig | None = None) -> mujoco.MjSpec:
     tcp.add_site(name=C.TCP_SITE, pos=[0, 0, 0], size=[0.005, 0.005, 0.005], group=4)
     # The rangefinder looks along the TCP's z axis (the approach direction), starting at the palm
     # so that the fingertips do not shadow it when the hand is open.
-    hand.add_site(name=C.RANGE_SITE, pos=[0, 0, 0.066], size=[0.004, 0.004, 0.004], group=4)
+    hand.add_site(
+        name=C.RANGE_SITE, pos=[0, 0, C.RANGE_SITE_Z], size=[0.004, 0.004, 0.004], group=4
+    )
     spec.add_sensor(
         name=C.SENSOR_RANGE,
         type=mujoco.mjtSensor.mjSENS_RANGEFINDER,

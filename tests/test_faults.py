@@ -43,6 +43,8 @@ FAST = [
     ("actuator_degraded", ("W_ACTUATOR_GAIN",)),
     ("ik_failure", ("W_IK_FAILED",)),
     ("mpc_failure_short", ("W_MPC_HOLD",)),
+    # the rangefinder watches the blind end of every grasp: lost, it must never stop one
+    ("proximity_dropout", ("W_PROXIMITY_NONFINITE",)),
 ]
 EXPENSIVE = [
     ("camera_drop_single", ("W_FRAME_DROPPED",)),

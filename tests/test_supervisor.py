@@ -7,15 +7,18 @@ test_run.py.
 
 from __future__ import annotations
 
+import dataclasses
 import json
 from pathlib import Path
 
+import numpy as np
 import pytest
 from oracle import OraclePerception
 
 from adaptarm.api import run
 from adaptarm.controller.supervisor import Phase, Supervisor, SupervisorConfig
 from adaptarm.errors import ConfigError
+from adaptarm.models import constants as C
 from adaptarm.runlog import read_events
 from adaptarm.sim.scenario import load_scenario, scenario_from_dict
 from adaptarm.sim.world import World
@@ -165,6 +168,46 @@ def test_reaction_to_a_push_is_within_100_ms(tmp_path):
     assert result.episodes_detail[0].delivered == 1
 
 
+class _OverheadHidden(OraclePerception):
+    """The overhead camera loses every object within 12 cm of the TCP (the arm hides it)."""
+
+    def perceive(self, frame, q, gripper_width=0.08):
+        scene = super().perceive(frame, q, gripper_width)
+        if frame.camera.name != C.OVERHEAD_CAMERA:
+            return scene
+        tcp = self.world.data.site(C.TCP_SITE).xpos[:2]
+        keep = [o for o in scene.objects if np.linalg.norm(o.position[:2] - tcp) > 0.12]
+        return dataclasses.replace(scene, objects=keep)
+
+
+def test_a_push_at_the_end_of_the_approach_is_seen_by_the_wrist_camera(tmp_path):
+    """Arriving over the block the overhead camera loses it; the wrist camera takes over.
+
+    The push starts after the arm hides the block (1.38 s) and before the path ends (2.0 s):
+    the approach itself corrects for it from a wrist frame within 100 ms (before the hand-over
+    the push was seen only once the path had ended, ~0.35 s late).
+    """
+    data = load_scenario("default").to_dict()
+    block = next(o for o in data["objects"] if o["name"] == "wood_block")
+    block["pushes"] = [{"time": 1.45, "velocity": [0.0, 0.04], "duration": 1.0}]
+    data["objects"] = [block]
+    data["randomize"] = {"position": 0.0, "yaw": 0.0}
+    result = run(
+        scenario_from_dict(data),
+        episodes=1,
+        seed=0,
+        out=tmp_path,
+        perception_factory=_OverheadHidden,
+    )
+    events = read_events(tmp_path / "events.jsonl")
+    moved = [e for e in events if e["event"] == "target_moved"]
+    assert moved and moved[0].get("stage") == "approach", moved
+    assert moved[0]["camera"] == C.WRIST_CAMERA
+    assert result.reaction_latency_ms["p99"] <= 100.0
+    assert result.episodes_detail[0].delivered == 1
+    assert result.safety_violations == 0
+
+
 def test_a_hand_landing_on_its_object_backs_up_instead_of_pressing(tmp_path):
     """Perception 3 cm off in x and y puts a finger on the block's top.
 
@@ -218,12 +261,15 @@ def test_a_noisy_wrist_sensor_does_not_stop_the_guarded_moves(tmp_path):
     assert result.safety_violations == 0 and result.damaged_objects == 0
 
 
-def test_an_object_pushed_away_under_the_hand_gets_another_attempt(tmp_path):
-    """A push while the fingers hide the block: the grasp closes on nothing.
+def test_an_object_pushed_away_under_the_hand_is_missed_by_the_rangefinder_and_followed(
+    tmp_path,
+):
+    """A push while the fingers hide the block: the rangefinder sees it leave.
 
-    The look after the failed attempt finds the block elsewhere (a ``target_moved`` event of
-    stage ``retry``); that attempt does not count against the object, so even with one attempt
-    per object it is delivered.
+    The palm's rangefinder stops reading the block's top (``object_left``), the hand opens and
+    the wrist camera finds the block from above: the corrected command follows within 1 s of
+    the block being 1 cm off (the look after a failed grasp took 4 s), the attempt goes on and
+    the block is delivered with one attempt per object.
     """
     data = load_scenario("default").to_dict()
     block = next(o for o in data["objects"] if o["name"] == "wood_block")
@@ -240,12 +286,13 @@ def test_an_object_pushed_away_under_the_hand_gets_another_attempt(tmp_path):
         supervisor_config={"max_attempts": 1},
     )
     events = read_events(tmp_path / "events.jsonl")
-    failed = [e for e in events if e["event"] == "grasp_failed"]
-    retries = [e for e in events if e["event"] == "target_moved" and e.get("stage") == "retry"]
-    assert failed, "the push did not make the first grasp fail: move PUSH_UNDER_HAND"
-    assert retries, [e["event"] for e in events]
-    second = [e for e in events if e["event"] == "phase" and e.get("attempt") == 1]
-    assert second, "no second attempt on the moved block"
+    left = [e for e in events if e["event"] == "object_left"]
+    assert left, "the push did not happen under the hand: move PUSH_UNDER_HAND"
+    moved = [e for e in events if e["event"] == "target_moved" and e["t"] >= left[0]["t"]]
+    assert moved, [e["event"] for e in events]
+    assert moved[0]["t"] - left[0]["t"] < 0.1
+    assert moved[0]["reaction_latency_graded"] < 1.0
+    assert not [e for e in events if e["event"] == "grasp_failed"]
     end = next(e for e in events if e["event"] == "episode_end")
     assert end["failed"] == 0 and end["delivered"] == 1, end
     assert result.safety_violations == 0
