@@ -1,5 +1,10 @@
-r"""Online adaptation of the arm's actuator gains from the joint torque sensors.
+r"""Online adaptation: actuator gains, joint friction, and mass and friction per material.
 
+The actuator gains and the joint friction are fitted from the joint torque sensors
+(:class:`ActuatorGainEstimator`, :class:`JointFrictionEstimator`); the grip's mass and friction
+per material from weighings and slips (:class:`GripMemory`).
+
+**Actuator gains.**
 A drive that has lost strength (a worn gear, a hot motor, a weak amplifier) applies
 :math:`\tau_\mathrm{applied} = g\,\tau_\mathrm{cmd}` with an unknown gain :math:`g \ne 1` per
 joint. The inner loop's feed-forward assumes :math:`g = 1`, so gravity is then under- or
@@ -115,6 +120,129 @@ class ActuatorGainEstimator:
             return tau
         cfg = self.config
         return np.asarray(tau / np.clip(self.gain, cfg.gain_min, cfg.gain_max), dtype=np.float64)
+
+
+# ----------------------------------------------------------------------------- joint friction
+#: Joint speed [rad/s] at which the prior weighs the viscous term (a typical moving joint).
+PRIOR_SPEED = 0.5
+
+
+@dataclass(frozen=True, kw_only=True)
+class FrictionAdaptationConfig:
+    """Settings of the joint-friction estimate (:class:`JointFrictionEstimator`).
+
+    Attributes:
+        enabled: Compensate the estimated friction in the inner loop (False: estimate only).
+        time_constant: Forgetting time of the fit [s] (> 0).
+        min_speed: Joint speed [rad/s] below which a sample is not used (the sign of the
+            Coulomb term is not defined at rest; > 0).
+        smoothing_speed: Reference speed [rad/s] over which the compensated Coulomb term
+            goes from 0 to full (tanh; > 0).
+        coulomb_max: Largest Coulomb friction estimated [N m] (≥ 0).
+        viscous_max: Largest extra viscous friction estimated [N m s/rad] (≥ 0).
+        prior_weight: Weight of the prior (no friction) in samples' worth (≥ 0), for the
+            viscous term at a speed of ``PRIOR_SPEED``.
+    """
+
+    enabled: bool = True
+    time_constant: float = 2.0  # [s]
+    min_speed: float = 0.02  # [rad/s]
+    smoothing_speed: float = 0.01  # [rad/s]
+    coulomb_max: float = 2.0  # [N m]
+    viscous_max: float = 5.0  # [N m s/rad]
+    prior_weight: float = 5.0
+
+    def __post_init__(self) -> None:
+        as_bool(self.enabled, field="enabled")
+        for name in ("time_constant", "min_speed", "smoothing_speed"):
+            as_float(getattr(self, name), field=name, positive=True)
+        for name in ("coulomb_max", "viscous_max", "prior_weight"):
+            as_float(getattr(self, name), field=name, lo=0.0)
+
+
+class JointFrictionEstimator:
+    r"""Per-joint Coulomb and viscous friction fitted from the joint torque residuals.
+
+    The torque sensors measure what the drives apply; what the rigid-body model does not
+    explain of it is the joints' friction (beyond the nominal viscous damping the model
+    carries):
+
+    .. math::
+
+        r = \tau_\mathrm{measured} - \mathrm{RNEA}(q, \dot q, \ddot q) - d\,\dot q
+          \approx c\,\mathrm{sign}(\dot q) + b\,\dot q
+
+    with :math:`\ddot q` the finite difference of the measured velocities over the step. Per
+    joint an exponentially weighted least-squares fit of :math:`(c, b)` on the samples where
+    the joint moves faster than ``min_speed``, regularised toward no friction by
+    ``prior_weight`` samples and clipped to ``[0, coulomb_max]``, ``[0, viscous_max]``.
+    The inner loop adds :math:`\hat c \tanh(\dot q_\mathrm{ref}/v_s) + \hat b\,\dot
+    q_\mathrm{ref}` to its command (feed-forward on the reference, never on the measured
+    velocity, so it cannot destabilise the loop).
+
+    Why it is needed: the MPC re-plans from the measured state every tick, so its first node
+    is only a small step ahead of the arm; where the joints' dry friction exceeds the
+    impedance's pull over that step, the arm stops short of its target. A worn arm (3× joint
+    friction) stopped 9 mm from a grasp pose, enough for a finger to land on a metal
+    cylinder (``grasp_failed``, ``reason: contact``, in every worn episode).
+
+    Args:
+        dt: Physics step [s].
+        config: Settings.
+        n: Number of joints.
+    """
+
+    def __init__(
+        self, dt: float, config: FrictionAdaptationConfig | None = None, n: int = 7
+    ) -> None:
+        if not (math.isfinite(dt) and dt > 0):
+            raise ConfigError("must be finite and > 0 s", field="dt", value=dt, allowed="> 0 s")
+        self.config = config or FrictionAdaptationConfig()
+        self.dt = dt
+        self.n = n
+        self._lam = math.exp(-dt / self.config.time_constant)
+        self.reset()
+
+    def reset(self) -> None:
+        """Forget the fit: no friction."""
+        w = self.config.prior_weight
+        # normal equations of (c, b) per joint, with the prior's weight on the diagonal
+        self._A = np.zeros((self.n, 2, 2))
+        self._A[:, 0, 0] = w
+        self._A[:, 1, 1] = w * PRIOR_SPEED**2
+        self._y = np.zeros((self.n, 2))
+        #: Coulomb friction of each joint [N m].
+        self.coulomb: FloatArray = np.zeros(self.n)
+        #: Extra viscous friction of each joint [N m s/rad].
+        self.viscous: FloatArray = np.zeros(self.n)
+
+    def update(self, residual: npt.ArrayLike, v: npt.ArrayLike) -> None:
+        """Add one step's torque residual [N m] at joint velocities ``v`` [rad/s].
+
+        Non-finite samples and joints slower than ``min_speed`` are skipped.
+        """
+        r = np.asarray(residual, dtype=np.float64)
+        vel = np.asarray(v, dtype=np.float64)
+        ok = np.isfinite(r) & np.isfinite(vel) & (np.abs(vel) > self.config.min_speed)
+        if not np.any(ok):
+            return
+        lam = self._lam
+        x = np.stack([np.sign(vel), vel], axis=-1)[ok]  # (k, 2)
+        w = self.config.prior_weight
+        prior = np.diag([w, w * PRIOR_SPEED**2]) * (1.0 - lam)
+        self._A[ok] = lam * self._A[ok] + np.einsum("ki,kj->kij", x, x) + prior
+        self._y[ok] = lam * self._y[ok] + x * r[ok, None]
+        sol = np.linalg.solve(self._A[ok], self._y[ok][..., None])[..., 0]
+        cfg = self.config
+        self.coulomb[ok] = np.clip(sol[:, 0], 0.0, cfg.coulomb_max)
+        self.viscous[ok] = np.clip(sol[:, 1], 0.0, cfg.viscous_max)
+
+    def compensation(self, v_ref: FloatArray) -> FloatArray:
+        """The feed-forward [N m] for the reference velocities ``v_ref`` (0 when disabled)."""
+        if not self.config.enabled:
+            return np.zeros(self.n)
+        smooth = np.tanh(np.asarray(v_ref) / self.config.smoothing_speed)
+        return np.asarray(self.coulomb * smooth + self.viscous * v_ref, dtype=np.float64)
 
 
 # ------------------------------------------------------------------------------- grip memory

@@ -17,7 +17,10 @@ torque never changes faster than τ̇max, and a final clip to τmax.
 Given the measured joint torques (``tau_measured``), the loop also adapts to actuators that have
 lost (or gained) strength: :class:`~adaptarm.controller.adaptation.ActuatorGainEstimator` fits
 each joint's gain from command and measurement, and the command is divided by it *before* the
-rate limiter and the clip, so the adaptation never exceeds a limit.
+rate limiter and the clip, so the adaptation never exceeds a limit. The torque residual over
+each step (measured minus the model's inverse dynamics of the measured motion) feeds
+:class:`~adaptarm.controller.adaptation.JointFrictionEstimator`, whose Coulomb and viscous
+friction is added as feed-forward on the reference velocity, before the same limits.
 """
 
 from __future__ import annotations
@@ -28,7 +31,12 @@ from dataclasses import dataclass, field
 import numpy as np
 import numpy.typing as npt
 
-from adaptarm.controller.adaptation import ActuatorGainEstimator, GainAdaptationConfig
+from adaptarm.controller.adaptation import (
+    ActuatorGainEstimator,
+    FrictionAdaptationConfig,
+    GainAdaptationConfig,
+    JointFrictionEstimator,
+)
 from adaptarm.controller.impedance import ImpedanceConfig, JointImpedance
 from adaptarm.controller.mpc import MpcConfig, MpcResult, MpcStatus, PoseReference, TcpMpc
 from adaptarm.controller.trajectory import JointPath
@@ -66,6 +74,7 @@ class ArmController:
         impedance: Inner-loop gains.
         robot: The controller's nominal model of the arm.
         adaptation: Settings of the actuator-gain adaptation.
+        friction: Settings of the joint-friction adaptation.
 
     Raises:
         ConfigError: If the MPC tick is not a whole multiple of ``physics_dt``.
@@ -78,6 +87,7 @@ class ArmController:
         impedance: ImpedanceConfig | None = None,
         robot: RobotConfig | None = None,
         adaptation: GainAdaptationConfig | None = None,
+        friction: FrictionAdaptationConfig | None = None,
     ) -> None:
         self.robot = robot or RobotConfig()
         self.mpc = TcpMpc(mpc, self.robot)
@@ -108,6 +118,9 @@ class ArmController:
         self._jerk_step = 0.9 * self.limits.j_max * physics_dt
         #: The actuator-gain fit (fed by ``tau_measured``; :attr:`gains` reads it).
         self.adaptation = ActuatorGainEstimator(physics_dt, adaptation)
+        #: The joint-friction fit (fed by ``tau_measured`` and the measured motion).
+        self.friction = JointFrictionEstimator(physics_dt, friction)
+        self._state_prev: tuple[FloatArray, FloatArray, float] | None = None
         #: Whether the last command was clipped to τmax on some joint.
         self.saturated = False
         self._payloads = (Payload(self.inner.model), Payload(self.mpc.model))
@@ -160,6 +173,8 @@ class ArmController:
         self.mpc.reset(q, v, t)
         if not keep_adaptation:
             self.adaptation.reset()
+            self.friction.reset()
+        self._state_prev = None
         self.saturated = False
         self.target = None
         self.last_result = None
@@ -236,6 +251,13 @@ class ArmController:
             )
         if tau_measured is not None and self._tau_prev is not None:
             self.adaptation.update(self._tau_prev, tau_measured)
+            if self._state_prev is not None:
+                # what the model does not explain of the applied torque over the last step
+                q0, v0, w0 = self._state_prev
+                a_meas = (v - v0) / self.physics_dt
+                model = self.inner.inverse_dynamics(q0, v0, a_meas, w0)
+                self.friction.update(np.asarray(tau_measured) - model, v0)
+        self._state_prev = (q.copy(), v.copy(), float(width))
         if self._step % self.steps_per_tick == 0 and self.target is not None:
             if self.holding and isinstance(getattr(self.target, "t0", None), float):
                 # Re-plan after a hold: a moving target (a straight line in time) is paused
@@ -268,7 +290,8 @@ class ArmController:
             a_ref = np.clip(a_ref, self._a_prev - step, self._a_prev + step)
         self._a_prev = a_ref
         self.reference = (q_ref, v_ref, a_ref)
-        tau = self.adaptation.compensate(self.inner.torque(q, v, q_ref, v_ref, a_ref, width))
+        tau = self.inner.torque(q, v, q_ref, v_ref, a_ref, width)
+        tau = self.adaptation.compensate(tau + self.friction.compensation(v_ref))
         if self._tau_prev is not None:
             step = self.limits.dtau_max * self.physics_dt
             limited = np.clip(tau, self._tau_prev - step, self._tau_prev + step)

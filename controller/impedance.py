@@ -68,6 +68,22 @@ class JointImpedance:
         self._v = np.zeros(self.model.nv)
         self._a = np.zeros(self.model.nv)
 
+    def inverse_dynamics(
+        self, q: FloatArray, v: FloatArray, a: FloatArray, finger_width: float = 0.08
+    ) -> FloatArray:
+        """The model's joint torques (7) [N m] for the arm state and accelerations ``a``.
+
+        Rigid-body dynamics (RNEA, with any payload set) plus the nominal viscous damping: what
+        the drives would apply on a frictionless arm of the nominal model.
+        """
+        arm = self._arm
+        self._q[arm] = q
+        self._q[-2:] = 0.5 * finger_width
+        self._v[arm] = v
+        self._a[arm] = a
+        tau = pin.rnea(self.model, self.data, self._q, self._v, self._a)[arm]
+        return np.asarray(tau + self.robot.damping * v, dtype=np.float64)
+
     def torque(
         self,
         q: FloatArray,

@@ -44,7 +44,12 @@ import numpy.typing as npt
 import pinocchio as pin
 
 from adaptarm._schema import as_bool, as_float, as_int
-from adaptarm.controller.adaptation import GainAdaptationConfig, GripMemory, GripMemoryConfig
+from adaptarm.controller.adaptation import (
+    FrictionAdaptationConfig,
+    GainAdaptationConfig,
+    GripMemory,
+    GripMemoryConfig,
+)
 from adaptarm.controller.arm import ArmController
 from adaptarm.controller.cartesian import LinearMove
 from adaptarm.controller.collision import CollisionChecker, CollisionConfig
@@ -260,6 +265,9 @@ class SupervisorConfig:
         adapt_gains: The inner loop compensates the actuator gains it estimates from the
             measured torques (:class:`~adaptarm.controller.adaptation.ActuatorGainEstimator`);
             False: estimate only (the watchdog still reads the estimate).
+        adapt_friction: The inner loop compensates the joint friction it estimates from the
+            torque residuals (:class:`~adaptarm.controller.adaptation.JointFrictionEstimator`);
+            False: estimate only.
         watch_obstacles: While the arm follows a joint path or carries an object, look with
             the overhead camera every ``watch_period`` for obstacles the cell map does not
             know (:class:`~adaptarm.perception.obstacles.ObstacleWatch`); every later plan
@@ -298,6 +306,7 @@ class SupervisorConfig:
     episode_time: float | None = None  # [s]
     adapt_grip: bool = False
     adapt_gains: bool = True
+    adapt_friction: bool = True
     watch_obstacles: bool = True
     watch_period: float = 0.08  # [s]
     watch_delay: float = 0.01  # [s]
@@ -306,6 +315,7 @@ class SupervisorConfig:
     def __post_init__(self) -> None:
         as_bool(self.adapt_grip, field="adapt_grip")
         as_bool(self.adapt_gains, field="adapt_gains")
+        as_bool(self.adapt_friction, field="adapt_friction")
         as_bool(self.watch_obstacles, field="watch_obstacles")
         as_int(self.watch_width, field="watch_width", lo=64, hi=1920)
         positive = (
@@ -571,6 +581,7 @@ class Supervisor:
             dt,
             robot=self.robot,
             adaptation=GainAdaptationConfig(enabled=self.config.adapt_gains),
+            friction=FrictionAdaptationConfig(enabled=self.config.adapt_friction),
         )
         self.ik = IkSolver()
         self.checker = CollisionChecker(

@@ -6,6 +6,8 @@ the grip memory on a heavy, slippery world is measured by ``benchmarks/mpc_vs_rl
 
 from __future__ import annotations
 
+import contextlib
+import dataclasses
 import math
 from pathlib import Path
 from types import SimpleNamespace
@@ -17,7 +19,12 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 from oracle import OraclePerception
 
-from adaptarm.controller.adaptation import GripMemory, GripMemoryConfig
+from adaptarm.controller.adaptation import (
+    FrictionAdaptationConfig,
+    GripMemory,
+    GripMemoryConfig,
+    JointFrictionEstimator,
+)
 from adaptarm.controller.supervisor import Supervisor, SupervisorConfig
 from adaptarm.errors import ConfigError
 from adaptarm.models import constants as C
@@ -248,3 +255,83 @@ def test_wear_recovery_counts_episodes_from_the_onset(delivered, onset, expected
     from adaptarm.benchmarks.wear import recovery
 
     assert recovery(delivered, onset) == expected
+
+
+# ------------------------------------------------------------------------------ joint friction
+@settings(max_examples=40, deadline=None)
+@given(
+    coulomb=st.floats(0.0, 1.5),
+    viscous=st.floats(0.0, 3.0),
+    seed=st.integers(0, 2**31 - 1),
+)
+def test_friction_fit_recovers_coulomb_and_viscous_terms(coulomb, viscous, seed):
+    """Residuals c·sign(v) + b·v (+ noise) at random speeds give back c and b."""
+    rng = np.random.default_rng(seed)
+    est = JointFrictionEstimator(0.002, n=2)
+    for _ in range(4000):
+        v = rng.uniform(-1.0, 1.0, 2)
+        est.update(coulomb * np.sign(v) + viscous * v + rng.normal(0, 0.05, 2), v)
+    np.testing.assert_allclose(est.coulomb, coulomb, atol=0.05)
+    np.testing.assert_allclose(est.viscous, viscous, atol=0.1)
+
+
+def test_friction_fit_skips_rest_and_bad_samples_and_can_be_off():
+    """At rest, NaN or disabled: no evidence, no compensation; the estimate is clipped."""
+    est = JointFrictionEstimator(0.002, n=1)
+    for _ in range(1000):
+        est.update([5.0], [0.001])  # slower than min_speed: the sign is not defined
+        est.update([math.nan], [0.5])
+    assert est.coulomb[0] == 0.0 and est.viscous[0] == 0.0
+    for _ in range(5000):
+        est.update([50.0], [0.5])  # beyond any friction: clipped
+    cfg = est.config
+    assert est.coulomb[0] <= cfg.coulomb_max and est.viscous[0] <= cfg.viscous_max
+    assert est.compensation(np.array([0.3]))[0] > 0
+    off = JointFrictionEstimator(0.002, FrictionAdaptationConfig(enabled=False), n=1)
+    off.coulomb[:] = 1.0
+    assert off.compensation(np.array([0.3]))[0] == 0.0
+    with pytest.raises(ConfigError, match="min_speed"):
+        FrictionAdaptationConfig(min_speed=0.0)
+    with pytest.raises(ConfigError, match="adapt_friction"):
+        SupervisorConfig(adapt_friction="yes")
+
+
+@pytest.mark.parametrize("adapt", [True, False])
+def test_a_worn_arm_reaches_its_grasp_only_with_friction_compensation(adapt):
+    """3× joint friction (the wear disturbance) left the arm 9 mm short of a grasp pose.
+
+    The MPC re-plans from the measured state, so near a target its first node is a small step
+    ahead and the impedance's pull over it is below the joints' dry friction: a finger landed
+    on the metal cylinder (``grasp_failed``, ``reason: contact``) on both attempts. With the
+    friction fitted from the torque residuals and fed forward, the cylinder is grasped.
+    """
+    from adaptarm.policies.disturbances import disturbance
+
+    base = load_scenario("default")
+    cylinder = tuple(o for o in base.objects if o.name == "metal_cylinder")
+    scenario = disturbance("wear").apply(dataclasses.replace(base, objects=cylinder))
+    events = []
+    world = World(scenario, seed=0)
+    try:
+        world.reset(seed=0, episode=0)
+        sup = Supervisor(
+            scenario,
+            OraclePerception(world),
+            config=SupervisorConfig(episode_time=6.0, max_attempts=1, adapt_friction=adapt),
+            on_event=events.append,
+            physics_dt=world.timestep,
+        )
+        gen = sup.episode(world, 0)
+        with contextlib.suppress(StopIteration):
+            while True:
+                next(gen)
+        kinds = [(e["event"], e.get("reason")) for e in events if "grasp" in e["event"]]
+        if adapt:
+            assert ("grasped", None) in kinds, kinds
+            # the worn 0.3 N m, roughly (model errors of the shoulder joints show up too)
+            assert 0.15 < float(np.median(sup.arm.friction.coulomb)) < 0.6
+        else:
+            assert ("grasp_failed", "contact") in kinds, kinds
+        assert sup.safety.report.total == 0, sup.safety.report.counts
+    finally:
+        world.close()
