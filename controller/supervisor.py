@@ -113,6 +113,8 @@ MOVED_RETRIES = 2
 DESCENT_WINDOW = 0.5
 #: Physics steps in a row the rangefinder must miss the object for it to count as gone.
 LEFT_STEPS = 5
+#: How far [m] from where the rangefinder lost it the wrist camera looks for the object.
+LOST_RADIUS = 0.12
 #: Largest distance [m] of a class-uncertain wrist detection from the tracked target for it to
 #: be the target (see ``Supervisor._tracked``); neighbours' centres are ≥ 4 cm away.
 WRIST_MATCH = 0.02
@@ -1404,7 +1406,8 @@ class Supervisor:
             # fingers hid it): open, and look for it from the pre-grasp with the wrist camera.
             self._event("object_left", stage=left, attempt=lost)
             self._set_grip(GripperCommand(width=grasp.opening, force=open_force, speed=0.1))
-            found = yield from self._track_over(est, grasp, alternative)
+            # it may be a few centimetres off by now: the same class within LOST_RADIUS
+            found = yield from self._track_over(est, grasp, alternative, LOST_RADIUS)
             if found is est:  # not seen again from above: the retry looks with both cameras
                 self._event("grasp_failed", stage=left, reason="object_left")
                 return None
@@ -1755,8 +1758,14 @@ class Supervisor:
                 break
         return est
 
-    def _track_over(self, est: Any, grasp: Grasp, alternative: bool) -> Step[Any]:
-        """Settle over the object while re-perceiving; follow it if it moves."""
+    def _track_over(
+        self, est: Any, grasp: Grasp, alternative: bool, radius: float = 0.05
+    ) -> Step[Any]:
+        """Settle over the object while re-perceiving; follow it if it moves.
+
+        A wrist detection within ``radius`` [m] of the estimate is the object
+        (:meth:`_tracked`).
+        """
         io = self._io
         assert io is not None
         target_T = grasp.T_pregrasp
@@ -1769,9 +1778,10 @@ class Supervisor:
             # looks down at it.
             _, scene = yield from self._perceive(C.WRIST_CAMERA)
             if scene.ok:
-                seen = self._tracked(scene, est, 0.05)
+                seen = self._tracked(scene, est, radius)
                 if seen is not None:
                     est = seen  # the latest sighting (what the refinement starts from)
+                    radius = 0.05  # found: follow it from here
                     # Measured from the plan in force, not from the last frame: a push of a
                     # few cm/s moves the object only 2-4 mm between frames.
                     shift = np.asarray(seen.position)[:2] - np.asarray(planned.position)[:2]
