@@ -103,12 +103,6 @@ class JointImpedance:
             a_ref: Reference accelerations (7) [rad/s^2].
             finger_width: Measured opening [m] (the fingers' pose changes the hand's inertia).
         """
-        arm = self._arm
-        self._q[arm] = q
-        self._q[-2:] = 0.5 * finger_width
-        self._v[arm] = v
-        self._a[arm] = a_ref
-        tau_model = pin.rnea(self.model, self.data, self._q, self._v, self._a)[arm]
-        tau = tau_model + self.robot.damping * v
+        tau = self.inverse_dynamics(q, v, a_ref, finger_width)
         tau += self.config.kp * (q_ref - q) + self.config.kd * (v_ref - v)
-        return np.asarray(tau, dtype=np.float64)
+        return tau

@@ -6,13 +6,17 @@ controller test fails only for the controller's own reasons.
 
 from __future__ import annotations
 
+import contextlib
+from collections.abc import Iterator
 from dataclasses import dataclass, field
 from typing import Any
 
 import numpy as np
 from scipy.spatial.transform import Rotation
 
+from adaptarm.controller.supervisor import Supervisor, SupervisorConfig
 from adaptarm.models.catalog import Shape
+from adaptarm.sim.scenario import Scenario
 from adaptarm.sim.world import World
 
 
@@ -93,3 +97,36 @@ class OraclePerception:
         state = self.world.truth()[estimate.track_id]
         ok = state.bin == bin_spec.name and not state.damaged
         return OracleVerdict(ok=ok, reason=f"in {state.bin}, damaged={state.damaged}")
+
+
+@contextlib.contextmanager
+def supervised_episode(
+    scenario: Scenario,
+    config: SupervisorConfig,
+    *,
+    bias: tuple[float, float, float] = (0.0, 0.0, 0.0),
+    seed: int = 0,
+) -> Iterator[tuple[Supervisor, list[dict], World]]:
+    """Play one episode of a supervisor with oracle perception; yields (supervisor, events, world).
+
+    The world stays open inside the ``with`` block (for asserts on its truth) and is closed
+    after it.
+    """
+    world = World(scenario, seed=seed)
+    try:
+        world.reset(seed=seed, episode=0)
+        events: list[dict] = []
+        sup = Supervisor(
+            scenario,
+            OraclePerception(world, bias=bias),
+            config=config,
+            on_event=events.append,
+            physics_dt=world.timestep,
+        )
+        gen = sup.episode(world, 0)
+        with contextlib.suppress(StopIteration):
+            while True:
+                next(gen)
+        yield sup, events, world
+    finally:
+        world.close()

@@ -6,7 +6,6 @@ the grip memory on a heavy, slippery world is measured by ``benchmarks/mpc_vs_rl
 
 from __future__ import annotations
 
-import contextlib
 import dataclasses
 import math
 from pathlib import Path
@@ -17,7 +16,7 @@ import pinocchio as pin
 import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
-from oracle import OraclePerception
+from oracle import OraclePerception, supervised_episode
 
 from adaptarm.controller.adaptation import (
     FrictionAdaptationConfig,
@@ -310,21 +309,8 @@ def test_a_worn_arm_reaches_its_grasp_only_with_friction_compensation(adapt):
     base = load_scenario("default")
     cylinder = tuple(o for o in base.objects if o.name == "metal_cylinder")
     scenario = disturbance("wear").apply(dataclasses.replace(base, objects=cylinder))
-    events = []
-    world = World(scenario, seed=0)
-    try:
-        world.reset(seed=0, episode=0)
-        sup = Supervisor(
-            scenario,
-            OraclePerception(world),
-            config=SupervisorConfig(episode_time=6.0, max_attempts=1, adapt_friction=adapt),
-            on_event=events.append,
-            physics_dt=world.timestep,
-        )
-        gen = sup.episode(world, 0)
-        with contextlib.suppress(StopIteration):
-            while True:
-                next(gen)
+    config = SupervisorConfig(episode_time=6.0, max_attempts=1, adapt_friction=adapt)
+    with supervised_episode(scenario, config) as (sup, events, _):
         kinds = [(e["event"], e.get("reason")) for e in events if "grasp" in e["event"]]
         if adapt:
             assert ("grasped", None) in kinds, kinds
@@ -333,5 +319,3 @@ def test_a_worn_arm_reaches_its_grasp_only_with_friction_compensation(adapt):
         else:
             assert ("grasp_failed", "contact") in kinds, kinds
         assert sup.safety.report.total == 0, sup.safety.report.counts
-    finally:
-        world.close()

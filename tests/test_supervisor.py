@@ -13,7 +13,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from oracle import OraclePerception
+from oracle import OraclePerception, supervised_episode
 
 from adaptarm.api import run
 from adaptarm.controller.supervisor import Phase, Supervisor, SupervisorConfig
@@ -216,30 +216,14 @@ def test_a_hand_landing_on_its_object_backs_up_instead_of_pressing(tmp_path):
     camera-bias disturbance counted 32 613 position violations) and the block is not crushed.
     """
     scenario = load_scenario(Path(__file__).parent / "scenarios" / "tiny.toml")
-    events = []
-    world = World(scenario, seed=0)
-    try:
-        world.reset(seed=0, episode=0)
-        sup = Supervisor(
-            scenario,
-            OraclePerception(world, bias=(0.03, 0.03, 0.0)),
-            config=SupervisorConfig(episode_time=8.0, max_attempts=1),
-            on_event=events.append,
-        )
-        gen = sup.episode(world, 0)
-        try:
-            while True:
-                next(gen)
-        except StopIteration:
-            pass
+    config = SupervisorConfig(episode_time=8.0, max_attempts=1)
+    with supervised_episode(scenario, config, bias=(0.03, 0.03, 0.0)) as (sup, events, world):
         contacts = [
             e for e in events if e["event"] == "grasp_failed" and e.get("reason") == "contact"
         ]
         assert contacts, [e["event"] for e in events]
         assert sup.safety.report.total == 0, sup.safety.report.counts
         assert not world.truth()[0].damaged
-    finally:
-        world.close()
 
 
 def test_a_noisy_wrist_sensor_does_not_stop_the_guarded_moves(tmp_path):
