@@ -1,9 +1,12 @@
 """Fault suite: each fault alone on one scenario, seeded episodes, outcome against its target.
 
 Run: ``.venv/bin/python benchmarks/faults.py [--scenario default] [--episodes 50]
-[--faults camera_drop_single,...] [--perception vision|oracle] [--out runs/bench_faults]``.
-Prints JSON then a table. ``--perception oracle`` replaces the cameras' perception by the
-ground truth of ``tests/oracle.py`` (a controller-only run, ~5× faster).
+[--faults camera_drop_single,...] [--perception vision|oracle] [--out runs/bench_faults]
+[--resume]``. Prints JSON then a table. ``--perception oracle`` replaces the cameras'
+perception by the ground truth of ``tests/oracle.py`` (a controller-only run, ~5× faster).
+``--resume`` continues each fault's run in ``--out`` where it stopped (``adaptarm run
+--resume``: no episode repeated or lost), so the suite — 32 faults × 50 `default` episodes,
+about a day of one core — can be run in parts, killed and resumed.
 
 Targets (issue #7): under every fault no crash (an exception that is not a safe stop), no
 safety violation and no crushed object; ``recover`` faults (sensor noise, single dropped
@@ -131,6 +134,9 @@ def main(argv: list[str] | None = None) -> dict[str, Any]:
     parser.add_argument("--faults", default=",".join(SUITE))
     parser.add_argument("--perception", choices=("vision", "oracle"), default="vision")
     parser.add_argument("--out", default="runs/bench_faults")
+    parser.add_argument(
+        "--resume", action="store_true", help="continue each fault's run where it stopped"
+    )
     args = parser.parse_args(argv)
     base = load_scenario(args.scenario)
     factory = _oracle() if args.perception == "oracle" else None
@@ -141,13 +147,15 @@ def main(argv: list[str] | None = None) -> dict[str, Any]:
     results: dict[str, Any] = {}
     for name in names:
         table, expectation = SUITE[name]
+        out = Path(args.out) / name
         try:
             result = run(
                 with_fault(base, table),
                 episodes=args.episodes,
                 seed=SEED_BASE,
-                out=Path(args.out) / name,
+                out=out,
                 perception_factory=factory,
+                resume=args.resume and (out / "config.toml").is_file(),
             )
             results[name] = {"fault": table, **evaluate(result, expectation)}
         except Exception as err:  # an escaped exception is the crash this suite looks for

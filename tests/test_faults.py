@@ -399,3 +399,18 @@ def test_isolated_depth_holes_are_filled_and_clean_frames_untouched():
     unseen = dataclasses.replace(clean, depth=region)
     assert wd.guard_frame("overhead", lambda: unseen, q) is unseen
     world.close()
+
+
+def test_the_suite_resumes_where_it_stopped(tmp_path, capsys):
+    """``benchmarks/faults.py --resume`` adds episodes to a fault's run without replaying any."""
+    from adaptarm.benchmarks.faults import main
+
+    args = ["--scenario", str(TINY), "--faults", "ft_noise", "--perception", "oracle"]
+    args += ["--out", str(tmp_path)]
+    first = main([*args, "--episodes", "1"])
+    assert first["results"]["ft_noise"]["episodes"] == 1
+    second = main([*args, "--episodes", "2", "--resume"])
+    assert second["results"]["ft_noise"]["episodes"] == 2
+    records = read_events(tmp_path / "ft_noise" / "episodes.jsonl")
+    assert [r["record"]["episode"] for r in records] == [0, 1]
+    assert "ft_noise" in capsys.readouterr().out
