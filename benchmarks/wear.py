@@ -5,9 +5,13 @@ Run: ``.venv/bin/python benchmarks/wear.py [--episodes 10] [--scenario worn-arm]
 on an arm whose joints get 3× friction and damping and 0.8× actuator gain from episode 5 on
 (``disturbances.wear_onset_episode``). Two controllers play the same seeded episodes:
 
-* ``adaptive``: the inner loop compensates the actuator gains it fits from the measured
-  torques (:class:`~adaptarm.controller.adaptation.ActuatorGainEstimator`, the default);
-* ``fixed``: the same estimate, not compensated (``SupervisorConfig.adapt_gains = False``).
+* ``adaptive``: the inner loop compensates the actuator gains and the joint friction it fits
+  from the measured torques (:class:`~adaptarm.controller.adaptation.ActuatorGainEstimator`,
+  :class:`~adaptarm.controller.adaptation.JointFrictionEstimator`; the default);
+* ``gains-only``: the gains compensated, the friction estimated only (the controller of
+  session 5);
+* ``fixed``: both estimated, neither compensated (``SupervisorConfig.adapt_gains`` and
+  ``adapt_friction`` False).
 
 Prints JSON and a table (per method: success before and after the onset, the episodes from the
 onset until an episode delivers every object again, time per episode), and writes
@@ -28,7 +32,12 @@ from adaptarm.sim.scenario import load_scenario
 
 #: Seeds from here on are not used by any test.
 SEED_BASE = 7000
-METHODS = {"adaptive": True, "fixed": False}
+#: method → the supervisor settings it changes.
+METHODS: dict[str, dict[str, bool]] = {
+    "adaptive": {"adapt_gains": True, "adapt_friction": True},
+    "gains-only": {"adapt_gains": True, "adapt_friction": False},
+    "fixed": {"adapt_gains": False, "adapt_friction": False},
+}
 
 
 def recovery(delivered: list[float], onset: int) -> int | None:
@@ -85,7 +94,7 @@ def main(argv: list[str] | None = None) -> dict[str, Any]:
             episodes=args.episodes,
             seed=SEED_BASE,
             out=Path(args.out) / name,
-            supervisor_config={"adapt_gains": METHODS[name]},
+            supervisor_config=METHODS[name],
         )
         detail = r.episodes_detail
         fractions = [e.delivered / e.objects if e.objects else 0.0 for e in detail]
