@@ -1407,7 +1407,7 @@ class Supervisor:
             self._event("object_left", stage=left, attempt=lost)
             self._set_grip(GripperCommand(width=grasp.opening, force=open_force, speed=0.1))
             # it may be a few centimetres off by now: the same class within LOST_RADIUS
-            found = yield from self._track_over(est, grasp, alternative, LOST_RADIUS)
+            found = yield from self._track_over(est, grasp, alternative, lost=True)
             if found is est:  # not seen again from above: the retry looks with both cameras
                 self._event("grasp_failed", stage=left, reason="object_left")
                 return None
@@ -1670,26 +1670,40 @@ class Supervisor:
         # turning in the pads) unloads the other, but the hand still holds it.
         return bool(float(np.mean(s.finger_forces)) > self.config.slip_ratio * force)
 
-    def _tracked(self, scene: Any, est: Any, radius: float) -> Any:
+    def _tracked(
+        self,
+        scene: Any,
+        est: Any,
+        radius: float,
+        unsure_radius: float = WRIST_MATCH,
+        others: tuple[FloatArray, ...] = (),
+    ) -> Any:
         """The target in a wrist frame: :meth:`_nearest`, or the same object seen unsurely.
 
         Over its target the wrist camera looks at it from ~18 cm; its crop is not the overhead
         camera's the classifier learned from, and a box is then often "shape uncertain". The
-        identity is known, so such a detection (never an occluded one) within
-        ``WRIST_MATCH`` of the estimate is the target (no other object's centre can be that
-        close); only its position is taken, the class stays the tracked one.
+        identity is known, so the nearest such detection (never an occluded one) within
+        ``unsure_radius`` of the estimate is the target — by default ``WRIST_MATCH``, where no
+        other object's centre can be; farther (an object that left the hand) only where no
+        object of ``others`` (the other objects' positions, seen surely) lies within
+        ``WRIST_MATCH`` of it. Only its position is taken, the class stays the tracked one.
         """
         seen = self._nearest(scene, est, radius)
         if seen is not None or not scene.ok:
             return seen
         p = np.asarray(est.position)[:2]
+        best, dist = None, unsure_radius
         for other in getattr(scene, "uncertain", []):
             reason = getattr(getattr(other, "estimate", other), "reason", "")
             if reason not in ("shape_uncertain", "material_uncertain"):
                 continue
-            if float(np.linalg.norm(np.asarray(other.position)[:2] - p)) < WRIST_MATCH:
-                return dataclasses.replace(est, position=np.asarray(other.position))
-        return None
+            xy = np.asarray(other.position)[:2]
+            d = float(np.linalg.norm(xy - p))
+            if d < dist and all(float(np.linalg.norm(xy - o)) >= WRIST_MATCH for o in others):
+                best, dist = other, d
+        if best is None:
+            return None
+        return dataclasses.replace(est, position=np.asarray(best.position))
 
     def _nearest(self, scene: Any, est: Any, radius: float) -> Any:
         """The perceived object most likely to be ``est`` again: same class, within ``radius``.
@@ -1759,12 +1773,15 @@ class Supervisor:
         return est
 
     def _track_over(
-        self, est: Any, grasp: Grasp, alternative: bool, radius: float = 0.05
+        self, est: Any, grasp: Grasp, alternative: bool, lost: bool = False
     ) -> Step[Any]:
         """Settle over the object while re-perceiving; follow it if it moves.
 
-        A wrist detection within ``radius`` [m] of the estimate is the object
-        (:meth:`_tracked`).
+        A wrist detection within 5 cm of the estimate is the object (:meth:`_tracked`).
+        ``lost``: the object left the hand and may be several centimetres off — until it is
+        seen again, the same class within ``LOST_RADIUS``, and a frame that misses it is
+        followed by one of the other camera (the wrist camera, close over the table, may
+        have it at its image border).
         """
         io = self._io
         assert io is not None
@@ -1772,31 +1789,49 @@ class Supervisor:
         self.arm.set_target(PoseTarget.from_matrix(target_T))
         last_move = None
         planned = est  # the estimate the command in force was planned from
+        # lost: the overhead camera first, for where the other objects are
+        camera = C.OVERHEAD_CAMERA if lost else C.WRIST_CAMERA
+        others: list[FloatArray] | None = None  # the other objects, from an overhead frame
         for _ in range(int(2.0 / self.config.perception_period)):
             t_frame = io.time
             # Over the object the arm hides it from the overhead camera; the wrist camera
             # looks down at it.
-            _, scene = yield from self._perceive(C.WRIST_CAMERA)
-            if scene.ok:
-                seen = self._tracked(scene, est, radius)
-                if seen is not None:
-                    est = seen  # the latest sighting (what the refinement starts from)
-                    radius = 0.05  # found: follow it from here
-                    # Measured from the plan in force, not from the last frame: a push of a
-                    # few cm/s moves the object only 2-4 mm between frames.
-                    shift = np.asarray(seen.position)[:2] - np.asarray(planned.position)[:2]
-                    moved = float(np.linalg.norm(shift))
-                    if moved > self.config.moved_threshold:
-                        planned = est
-                        self._target = est
-                        grasp = self._plan_grasp(est, io.sensors().q, alternative)
-                        self.arm.set_target(PoseTarget.from_matrix(grasp.T_pregrasp))
-                        latency = io.time - t_frame
-                        self._outcome.reaction_latencies.append(latency)
-                        self._event("target_moved", moved=moved, latency=latency)
-                        last_move = io.time
-                        continue
-            if last_move is None or io.time - last_move > 0.3:
+            _, scene = yield from self._perceive(camera)
+            seen = None
+            if scene.ok and camera == C.WRIST_CAMERA and lost:
+                # an unsure detection far from the estimate only once the others are known
+                unsure = WRIST_MATCH if others is None else LOST_RADIUS
+                seen = self._tracked(scene, est, LOST_RADIUS, unsure, tuple(others or ()))
+            elif scene.ok and camera == C.WRIST_CAMERA:
+                seen = self._tracked(scene, est, 0.05)
+            elif scene.ok:
+                seen = self._nearest(scene, est, LOST_RADIUS)
+                # the others, seen surely from above: an unsure wrist detection there is not it
+                others = [
+                    np.asarray(o.position)[:2]
+                    for o in scene.objects
+                    if (o.material, o.shape) != (est.material, est.shape)
+                ]
+            if lost and seen is None:
+                camera = C.OVERHEAD_CAMERA if camera == C.WRIST_CAMERA else C.WRIST_CAMERA
+            if seen is not None:
+                lost, camera = False, C.WRIST_CAMERA  # found: follow it from here
+                est = seen  # the latest sighting (what the refinement starts from)
+                # Measured from the plan in force, not from the last frame: a push of a
+                # few cm/s moves the object only 2-4 mm between frames.
+                shift = np.asarray(seen.position)[:2] - np.asarray(planned.position)[:2]
+                moved = float(np.linalg.norm(shift))
+                if moved > self.config.moved_threshold:
+                    planned = est
+                    self._target = est
+                    grasp = self._plan_grasp(est, io.sensors().q, alternative)
+                    self.arm.set_target(PoseTarget.from_matrix(grasp.T_pregrasp))
+                    latency = io.time - t_frame
+                    self._outcome.reaction_latencies.append(latency)
+                    self._event("target_moved", moved=moved, latency=latency)
+                    last_move = io.time
+                    continue
+            if not lost and (last_move is None or io.time - last_move > 0.3):
                 s = io.sensors()
                 e = self.arm.mpc.pose_error(
                     s.q, PoseTarget.from_matrix(grasp.T_pregrasp), s.gripper_width

@@ -285,14 +285,15 @@ def test_an_object_pushed_away_under_the_hand_is_missed_by_the_rangefinder_and_f
 def test_a_class_uncertain_wrist_detection_close_to_the_target_is_the_target():
     """A shape-uncertain wrist detection within 2 cm gives its position; the class stays.
 
-    Farther is not the target, nor is an occluded detection however close.
+    Farther is not the target, nor is an occluded detection however close — except for an
+    object that left the hand (up to ``LOST_RADIUS``), where no other object is known to be.
     """
     import dataclasses
 
     import numpy as np
 
     from adaptarm.controller.perceiver import Percept, Scene
-    from adaptarm.controller.supervisor import WRIST_MATCH
+    from adaptarm.controller.supervisor import LOST_RADIUS, WRIST_MATCH
     from adaptarm.models.catalog import Shape
 
     scenario = load_scenario(Path(__file__).parent / "scenarios" / "tiny.toml")
@@ -328,3 +329,10 @@ def test_a_class_uncertain_wrist_detection_close_to_the_target_is_the_target():
     assert sup._tracked(Scene(ok=True, uncertain=[seen(0.012, "occluded")]), est, 0.05) is None
     far = Scene(ok=True, uncertain=[seen(WRIST_MATCH + 0.005, "shape_uncertain")])
     assert sup._tracked(far, est, 0.05) is None
+    # an object that left the hand: farther, where no other object is known to be
+    gone = Scene(ok=True, uncertain=[seen(0.06, "shape_uncertain"), seen(0.09, "occluded")])
+    found = sup._tracked(gone, est, LOST_RADIUS, LOST_RADIUS, ())
+    assert found is not None and found.shape == Shape.BOX
+    np.testing.assert_allclose(found.position[0], 0.51)
+    neighbour = (est.position[:2] + np.array([0.065, 0.005]),)
+    assert sup._tracked(gone, est, LOST_RADIUS, LOST_RADIUS, neighbour) is None
