@@ -13,6 +13,7 @@ the curves. Finally the shipped policy (``policies/weights/residual.pt``, traine
 in :doc:`/reproducing`) plays the same world once against the MPC alone.
 """
 
+import dataclasses
 import tempfile
 from pathlib import Path
 
@@ -69,10 +70,13 @@ fig.tight_layout()
 plt.show()
 
 # %%
-# The shipped policy against the MPC alone on one held-out episode of the same world.
+# The shipped policy against the MPC alone on one held-out episode of the same world. The
+# policy was trained over the supervisor's online grip memory (``policy.adapt_grip``), so it
+# plays with the memory on, as ``--controller mpc+rl`` runs it.
 policy = load_default_policy()
-env = ResidualEnv(env_config)
 for name in ("mpc", "mpc+rl"):
+    memory = name == "mpc+rl" and policy.adapt_grip
+    env = ResidualEnv(dataclasses.replace(env_config, adapt_grip=memory))
     env.reset(seed=50_200, options={"objects": ("plastic_box",)})
     policy.reset()
     while True:
@@ -85,4 +89,4 @@ for name in ("mpc", "mpc+rl"):
             break
     squeezes = [round(f, 1) for f, _ in env.outcome.grip_forces]
     print(f"{name:7s} delivered: {info['is_success']}  squeezes [N]: {squeezes}")
-env.close()
+    env.close()
