@@ -1814,6 +1814,7 @@ class Supervisor:
                 ]
             if lost and seen is None:
                 camera = C.OVERHEAD_CAMERA if camera == C.WRIST_CAMERA else C.WRIST_CAMERA
+            found_lost = lost and seen is not None
             if seen is not None:
                 lost, camera = False, C.WRIST_CAMERA  # found: follow it from here
                 est = seen  # the latest sighting (what the refinement starts from)
@@ -1828,7 +1829,9 @@ class Supervisor:
                     self.arm.set_target(PoseTarget.from_matrix(grasp.T_pregrasp))
                     latency = io.time - t_frame
                     self._outcome.reaction_latencies.append(latency)
-                    self._event("target_moved", moved=moved, latency=latency)
+                    # "lost": the first sighting after the rangefinder lost the object
+                    stage = {"stage": "lost"} if found_lost else {}
+                    self._event("target_moved", moved=moved, latency=latency, **stage)
                     last_move = io.time
                     continue
             if not lost and (last_move is None or io.time - last_move > 0.3):

@@ -275,6 +275,7 @@ def test_an_object_pushed_away_under_the_hand_is_missed_by_the_rangefinder_and_f
     moved = [e for e in events if e["event"] == "target_moved" and e["t"] >= left[0]["t"]]
     assert moved, [e["event"] for e in events]
     assert moved[0]["t"] - left[0]["t"] < 0.1
+    assert moved[0]["stage"] == "lost"
     assert moved[0]["reaction_latency_graded"] < 1.0
     assert not [e for e in events if e["event"] == "grasp_failed"]
     end = next(e for e in events if e["event"] == "episode_end")
