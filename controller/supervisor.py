@@ -113,6 +113,8 @@ MOVED_RETRIES = 2
 DESCENT_WINDOW = 0.5
 #: Physics steps in a row the rangefinder must miss the object for it to count as gone.
 LEFT_STEPS = 5
+#: Highest squeeze a learned residual may raise the grip to, as a fraction of the crush limit.
+RESIDUAL_SQUEEZE_FRACTION = 0.5
 #: How far [m] from where the rangefinder lost it the wrist camera looks for the object.
 LOST_RADIUS = 0.12
 #: Largest distance [m] of a class-uncertain wrist detection from the tracked target for it to
@@ -1501,7 +1503,7 @@ class Supervisor:
         boost = 1.0 if memory.config.enabled else 2.0**self._lift_slips
         force = float(
             np.clip(
-                boost * force + self._residual.grip_force,
+                self._with_residual(boost * force),
                 self.config.grasp_force_floor,
                 self._squeeze_cap(est),
             )
@@ -1605,6 +1607,21 @@ class Supervisor:
             yield from self._advance(end - io.time, arrived_or_left)
         return est, None
 
+    def _with_residual(self, force: float) -> float:
+        """The squeeze ``force`` [N] with the residual's offset, kept in the learned envelope.
+
+        A learned offset may lower the squeeze, or raise it up to ``RESIDUAL_SQUEEZE_FRACTION``
+        of the held object's crush limit, never beyond (a squeeze the supervisor's own model
+        asks for above that is kept). In session 6 a residual that raised squeezes to the
+        crush limit itself crushed plastic boxes in 4 of 60 disturbed episodes, with contact
+        peaks of 1.2–1.6 × the limit; the supervisor's own squeezes never came near it.
+        """
+        offset = self._residual.grip_force
+        if offset <= 0.0:
+            return force + offset
+        ceiling = max(force, RESIDUAL_SQUEEZE_FRACTION * self._held_crush)
+        return min(force + offset, ceiling)
+
     def _squeeze_cap(self, est: Any) -> float:
         """The largest squeeze for the held object [N]: its crush limit and the hand's limit.
 
@@ -1644,7 +1661,7 @@ class Supervisor:
         ):
             return force
         needed = float(
-            min(self._grip_force(est, grasp) + self._residual.grip_force, self._squeeze_cap(est))
+            min(self._with_residual(self._grip_force(est, grasp)), self._squeeze_cap(est))
         )
         if needed <= force:
             return force
