@@ -337,3 +337,24 @@ def test_a_class_uncertain_wrist_detection_close_to_the_target_is_the_target():
     np.testing.assert_allclose(found.position[0], 0.51)
     neighbour = (est.position[:2] + np.array([0.065, 0.005]),)
     assert sup._tracked(gone, est, LOST_RADIUS, LOST_RADIUS, neighbour) is None
+
+
+def test_a_learned_residual_raises_the_squeeze_only_to_half_the_crush_limit():
+    """The residual's force offset may lower a squeeze, or raise it up to 0.5 × crush limit.
+
+    A squeeze the supervisor's own model asks for above that stays as it is.
+    """
+    from adaptarm.controller.supervisor import RESIDUAL_SQUEEZE_FRACTION, Residual
+
+    scenario = load_scenario(Path(__file__).parent / "scenarios" / "tiny.toml")
+    sup = Supervisor(scenario, perception=None)  # type: ignore[arg-type]
+    sup._held_crush = 60.0
+    ceiling = RESIDUAL_SQUEEZE_FRACTION * 60.0
+    sup._residual = Residual(grip_force=20.0)
+    assert sup._with_residual(9.0) == 29.0
+    assert sup._with_residual(25.0) == ceiling
+    assert sup._with_residual(40.0) == 40.0
+    sup._residual = Residual(grip_force=-5.0)
+    assert sup._with_residual(9.0) == 4.0
+    sup._residual = Residual()
+    assert sup._with_residual(9.0) == 9.0
