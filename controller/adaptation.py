@@ -206,11 +206,13 @@ class JointFrictionEstimator:
     def reset(self) -> None:
         """Forget the fit: no friction."""
         w = self.config.prior_weight
-        # normal equations of (c, b) per joint, with the prior's weight on the diagonal
-        self._A = np.zeros((self.n, 2, 2))
-        self._A[:, 0, 0] = w
-        self._A[:, 1, 1] = w * PRIOR_SPEED**2
-        self._y = np.zeros((self.n, 2))
+        # normal equations of (c, b) per joint, with the prior's weight on the diagonal; kept
+        # as arrays of their entries (a closed-form 2×2 solve: this runs every physics step)
+        self._a11 = np.full(self.n, w)
+        self._a12 = np.zeros(self.n)
+        self._a22 = np.full(self.n, w * PRIOR_SPEED**2)
+        self._y1 = np.zeros(self.n)
+        self._y2 = np.zeros(self.n)
         #: Coulomb friction of each joint [N m].
         self.coulomb: FloatArray = np.zeros(self.n)
         #: Extra viscous friction of each joint [N m s/rad].
@@ -223,19 +225,29 @@ class JointFrictionEstimator:
         """
         r = np.asarray(residual, dtype=np.float64)
         vel = np.asarray(v, dtype=np.float64)
-        ok = np.isfinite(r) & np.isfinite(vel) & (np.abs(vel) > self.config.min_speed)
-        if not np.any(ok):
+        cfg = self.config
+        with np.errstate(invalid="ignore"):
+            ok = np.isfinite(r) & np.isfinite(vel) & (np.abs(vel) > cfg.min_speed)
+        if not ok.any():
             return
         lam = self._lam
-        x = np.stack([np.sign(vel), vel], axis=-1)[ok]  # (k, 2)
-        w = self.config.prior_weight
-        prior = np.diag([w, w * PRIOR_SPEED**2]) * (1.0 - lam)
-        self._A[ok] = lam * self._A[ok] + np.einsum("ki,kj->kij", x, x) + prior
-        self._y[ok] = lam * self._y[ok] + x * r[ok, None]
-        sol = np.linalg.solve(self._A[ok], self._y[ok][..., None])[..., 0]
-        cfg = self.config
-        self.coulomb[ok] = np.clip(sol[:, 0], 0.0, cfg.coulomb_max)
-        self.viscous[ok] = np.clip(sol[:, 1], 0.0, cfg.viscous_max)
+        keep = 1.0 - lam
+        w = cfg.prior_weight
+        sgn = np.where(ok, np.sign(vel), 0.0)
+        vel = np.where(ok, vel, 0.0)
+        r = np.where(ok, r, 0.0)
+        f = np.where(ok, lam, 1.0)  # joints without a sample keep their sums
+        p = np.where(ok, keep, 0.0)
+        self._a11 = f * self._a11 + sgn * sgn + p * w
+        self._a12 = f * self._a12 + sgn * vel
+        self._a22 = f * self._a22 + vel * vel + p * w * PRIOR_SPEED**2
+        self._y1 = f * self._y1 + sgn * r
+        self._y2 = f * self._y2 + vel * r
+        det = self._a11 * self._a22 - self._a12 * self._a12
+        c = (self._a22 * self._y1 - self._a12 * self._y2) / det
+        b = (self._a11 * self._y2 - self._a12 * self._y1) / det
+        self.coulomb = np.where(ok, np.clip(c, 0.0, cfg.coulomb_max), self.coulomb)
+        self.viscous = np.where(ok, np.clip(b, 0.0, cfg.viscous_max), self.viscous)
 
     def compensation(self, v_ref: FloatArray) -> FloatArray:
         """The feed-forward [N m] for the reference velocities ``v_ref`` (0 when disabled)."""

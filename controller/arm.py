@@ -45,6 +45,9 @@ from adaptarm.models.robot import Payload, RobotConfig
 
 FloatArray = npt.NDArray[np.float64]
 
+#: The joint-friction fit takes every this many physics steps' residual (it costs ~30 µs).
+FRICTION_EVERY = 4
+
 
 @dataclass
 class ArmCounters:
@@ -119,7 +122,7 @@ class ArmController:
         #: The actuator-gain fit (fed by ``tau_measured``; :attr:`gains` reads it).
         self.adaptation = ActuatorGainEstimator(physics_dt, adaptation)
         #: The joint-friction fit (fed by ``tau_measured`` and the measured motion).
-        self.friction = JointFrictionEstimator(physics_dt, friction)
+        self.friction = JointFrictionEstimator(physics_dt * FRICTION_EVERY, friction)
         self._state_prev: tuple[FloatArray, FloatArray, float] | None = None
         #: Whether the last command was clipped to τmax on some joint.
         self.saturated = False
@@ -251,7 +254,7 @@ class ArmController:
             )
         if tau_measured is not None and self._tau_prev is not None:
             self.adaptation.update(self._tau_prev, tau_measured)
-            if self._state_prev is not None:
+            if self._state_prev is not None and self._step % FRICTION_EVERY == 0:
                 # what the model does not explain of the applied torque over the last step
                 q0, v0, w0 = self._state_prev
                 a_meas = (v - v0) / self.physics_dt
