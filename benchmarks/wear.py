@@ -3,7 +3,7 @@
 Run: ``.venv/bin/python benchmarks/wear.py [--episodes 10] [--scenario worn-arm]
 [--methods adaptive,fixed] [--out runs/bench_wear]``. The ``worn-arm`` scenario is ``default``
 on an arm whose joints get 3× friction and damping and 0.8× actuator gain from episode 5 on
-(``disturbances.wear_onset_episode``). Two controllers play the same seeded episodes:
+(``disturbances.wear_onset_episode``). The controllers play the same seeded episodes:
 
 * ``adaptive``: the inner loop compensates the actuator gains and the joint friction it fits
   from the measured torques (:class:`~adaptarm.controller.adaptation.ActuatorGainEstimator`,

@@ -198,7 +198,6 @@ class JointFrictionEstimator:
         if not (math.isfinite(dt) and dt > 0):
             raise ConfigError("must be finite and > 0 s", field="dt", value=dt, allowed="> 0 s")
         self.config = config or FrictionAdaptationConfig()
-        self.dt = dt
         self.n = n
         self._lam = math.exp(-dt / self.config.time_constant)
         self.reset()

@@ -1397,7 +1397,7 @@ class Supervisor:
             self._target = est
             grasp = self._plan_grasp(est, io.sensors().q, alternative)
             yield from self._move_tcp(PoseTarget.from_matrix(grasp.T_pregrasp), 1.0)
-        for lost in range(3):
+        for attempt in range(3):
             closing = yield from self._descend_and_close(est, grasp, alternative)
             if closing is None:
                 return None
@@ -1406,7 +1406,7 @@ class Supervisor:
                 break
             # The rangefinder lost the object under the hand (pushed or rolled away while the
             # fingers hid it): open, and look for it from the pre-grasp with the wrist camera.
-            self._event("object_left", stage=left, attempt=lost)
+            self._event("object_left", stage=left, attempt=attempt)
             self._set_grip(GripperCommand(width=grasp.opening, force=open_force, speed=0.1))
             # it may be a few centimetres off by now: the same class within LOST_RADIUS
             found = yield from self._track_over(est, grasp, alternative, lost=True)
@@ -1774,8 +1774,7 @@ class Supervisor:
                 seen = self._nearest(scene, est, 0.15)
             if seen is None:
                 # the other camera next: the one that showed it last may have lost it
-                other = C.WRIST_CAMERA if camera == C.OVERHEAD_CAMERA else C.OVERHEAD_CAMERA
-                camera = other
+                camera = C.WRIST_CAMERA if camera == C.OVERHEAD_CAMERA else C.OVERHEAD_CAMERA
                 continue
             moved = float(
                 np.linalg.norm(np.asarray(seen.position)[:2] - np.asarray(est.position)[:2])
