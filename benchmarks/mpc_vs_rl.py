@@ -71,7 +71,7 @@ def _actor(method: str, spec: str | None) -> Any:
             return policy.action_at(env._point).astype(np.float32)
 
         act.reset = policy.reset  # type: ignore[attr-defined]
-        act.adapt_grip = policy.adapt_grip  # type: ignore[attr-defined]
+        act.policy = policy  # type: ignore[attr-defined]
         return act
     raise ValueError(f"unknown method {method!r}")
 
@@ -197,6 +197,14 @@ def play_direct(
     return records
 
 
+def method_config(method: str, act: Any, config: EnvConfig) -> EnvConfig:
+    """The environment a method plays in: a policy's own action scaling, and the memory."""
+    if method.endswith("+adapt"):
+        config = dataclasses.replace(config, adapt_grip=True)
+    policy = getattr(act, "policy", None)
+    return config if policy is None else policy.env_config(config)
+
+
 def play(method: str, spec: str | None, config: EnvConfig, episodes: list[tuple[str, str, int]]):
     """Play ``episodes`` (disturbance, object, seed) with one method; one record each.
 
@@ -204,11 +212,11 @@ def play(method: str, spec: str | None, config: EnvConfig, episodes: list[tuple[
     does ``mpc+rl`` with a policy trained over it (as ``--controller mpc+rl`` runs it): the
     environment keeps the memory from episode to episode and forgets it where the
     disturbance changes (each disturbance is a world the robot works in for its episodes).
+    A policy plays with the action scaling it was trained with (:meth:`ResidualPolicy.env_config
+    <adaptarm.policies.residual.ResidualPolicy.env_config>`).
     """
     act = _actor(method.removesuffix("+adapt"), spec)
-    if method.endswith("+adapt") or getattr(act, "adapt_grip", False):
-        config = dataclasses.replace(config, adapt_grip=True)
-    env = ResidualEnv(config)
+    env = ResidualEnv(method_config(method, act, config))
     records = []
     try:
         for name, obj, seed in episodes:

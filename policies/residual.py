@@ -36,6 +36,7 @@ from torch import nn
 from adaptarm.controller.supervisor import DecisionPoint, Residual
 from adaptarm.errors import ConfigError
 from adaptarm.policies.action import ActionConfig
+from adaptarm.policies.envs import EnvConfig
 from adaptarm.policies.observation import ACTION_SIZE, ObservationBuilder
 
 #: The ``format`` entry of a policy file.
@@ -235,6 +236,30 @@ class ResidualPolicy:
     def act(self, point: DecisionPoint) -> Residual:
         """The residual to apply from ``point`` on."""
         return self.action.residual(self.action_at(point))
+
+    def env_config(self, config: EnvConfig) -> EnvConfig:
+        """``config`` made the environment this policy's actions were trained for.
+
+        :meth:`action_at` gives one action a decision point in ``[-1, 1]``; the environment
+        scales it, so playing the policy through :class:`~adaptarm.policies.envs.ResidualEnv`
+        needs the policy's own action scaling (another would move the dimensions it was
+        trained without — an offset the policy never learned to keep at zero), one decision
+        point a step (the policy holds its action ``action_repeat`` points itself) and the
+        grip memory on where the policy was trained over it.
+
+        Args:
+            config: The environment's settings (objects, disturbances, time limit, ...).
+
+        Returns:
+            The settings with this policy's ``action``, ``action_repeat=1`` and
+            ``adapt_grip`` (kept on where ``config`` has it on).
+        """
+        return dataclasses.replace(
+            config,
+            action=self.action,
+            action_repeat=1,
+            adapt_grip=config.adapt_grip or self.adapt_grip,
+        )
 
 
 # ------------------------------------------------------------------------------ files

@@ -141,6 +141,40 @@ def test_shipped_policy_loads():
         session.close()
 
 
+@pytest.mark.skipif(not default_policy_path().is_file(), reason="no shipped policy yet")
+def test_benchmark_plays_the_policy_as_the_controller_does():
+    """Through the env, the benchmark's residuals are the ones ``--controller mpc+rl`` applies.
+
+    The shipped policy was trained with the TCP, yaw and speed dimensions off; its outputs
+    there are untrained, so the env's default scaling would move the grasp (it landed a pad on
+    a plastic box and crushed it).
+    """
+    from adaptarm.benchmarks.mpc_vs_rl import _actor, method_config
+
+    act = _actor("mpc+rl", None)
+    reference = load_default_policy()  # the API's path: policy.act at each decision point
+    config = method_config("mpc+rl", act, EnvConfig(objects=("plastic_box",), episode_time=3.0))
+    assert config.action == reference.action and config.action_repeat == 1
+    assert config.adapt_grip == reference.adapt_grip
+    env = ResidualEnv(config)
+    try:
+        env.reset(seed=50_200)
+        act.reset()
+        reference.reset()
+        untrained = 0.0
+        for _ in range(40):
+            expected = reference.act(env._point)
+            action = act(env)
+            untrained = max(untrained, float(np.max(np.abs(action[:4]))))
+            _, _, terminated, truncated, _ = env.step(action)
+            assert env.supervisor._residual == expected
+            if terminated or truncated:
+                break
+    finally:
+        env.close()
+    assert untrained > 0.05  # the policy does output something on the dimensions it lacks
+
+
 @pytest.fixture(scope="module")
 def smoke_run(tmp_path_factory):
     out = tmp_path_factory.mktemp("train")

@@ -70,13 +70,17 @@ fig.tight_layout()
 plt.show()
 
 # %%
-# The shipped policy against the MPC alone on one held-out episode of the same world. The
-# policy was trained over the supervisor's online grip memory (``policy.adapt_grip``), so it
-# plays with the memory on, as ``--controller mpc+rl`` runs it.
+# The shipped policy against the MPC alone on one held-out episode of the same world.
+# ``policy.env_config`` gives the environment the policy's own action scaling, one decision
+# point a step (the policy holds each action ``action_repeat`` points itself) and, as the
+# policy was trained over the supervisor's online grip memory (``policy.adapt_grip``), the
+# memory on — as ``--controller mpc+rl`` runs it.
 policy = load_default_policy()
 for name in ("mpc", "mpc+rl"):
-    memory = name == "mpc+rl" and policy.adapt_grip
-    env = ResidualEnv(dataclasses.replace(env_config, adapt_grip=memory))
+    if name == "mpc":
+        env = ResidualEnv(dataclasses.replace(env_config, action_repeat=1))
+    else:
+        env = ResidualEnv(policy.env_config(env_config))
     env.reset(seed=50_200, options={"objects": ("plastic_box",)})
     policy.reset()
     while True:
