@@ -69,7 +69,7 @@ def main(argv: list[str] | None = None) -> dict[str, Any]:
     full_sps = full_rate["steps_per_s_median"]
 
     frames = {}
-    for width, height in ((320, 240), (640, 480)):
+    for width, height in ((160, 120), (320, 240), (640, 480)):
         for camera in C.CAMERAS:
             key = f"{camera}_{width}x{height}"
             render = functools.partial(world.render, camera, width, height)

@@ -123,6 +123,13 @@ class Renderer:
                 f"MUJOCO_GL is {wanted!r} but mujoco was imported before it was set and chose "
                 f"{chosen!r}; set MUJOCO_GL in the environment, or import adaptarm before mujoco"
             )
+        # mujoco.Renderer's context allocates the model's whole offscreen buffer (1280×960,
+        # multisampled) and clears and resolves all of it every frame: with the buffer made
+        # the image's size while the context is created, the pixels are the same and a
+        # 160×120 frame costs about half (benchmarks/sim.py times the frames).
+        glob = model.vis.global_
+        full = (glob.offwidth, glob.offheight)
+        glob.offwidth, glob.offheight = width, height
         try:
             self._renderer = mujoco.Renderer(model, height=height, width=width)
         except Exception as err:  # OpenGL/EGL failures come as several exception types
@@ -131,6 +138,8 @@ class Renderer:
                 "`apt-get install -y libegl1 libgl1-mesa-dri libegl-mesa0` (run `make sysdeps`), "
                 "or set MUJOCO_GL=osmesa with libosmesa6 installed."
             ) from err
+        finally:
+            glob.offwidth, glob.offheight = full
         self.width = width
         self.height = height
         # What a camera sees: no rangefinder rays, no sites, no debug decorations.

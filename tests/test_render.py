@@ -36,6 +36,29 @@ def test_frames_have_the_right_shape_and_content(world):
         np.testing.assert_allclose(frame.camera.K[0, 0], frame.camera.K[1, 1])
 
 
+def test_frame_sized_buffer_renders_the_same_pixels(world):
+    """Our renderer's buffer is its image's size; the images are mujoco's full-buffer ones."""
+    import mujoco
+
+    glob = world.model.vis.global_
+    full = (glob.offwidth, glob.offheight)
+    ours = Renderer(world.model, 160, 120)
+    assert (glob.offwidth, glob.offheight) == full  # the model is left as it was
+    ref = mujoco.Renderer(world.model, height=120, width=160)
+    try:
+        for camera in C.CAMERAS:
+            ref.update_scene(world.data, camera=camera, scene_option=ours._option)
+            np.testing.assert_array_equal(ours.rgb(world.data, camera), ref.render())
+            ref.enable_depth_rendering()
+            depth = ref.render().astype(np.float32)
+            ref.disable_depth_rendering()
+            depth[depth >= 0.999 * world.model.stat.extent * world.model.vis.map.zfar] = np.nan
+            np.testing.assert_array_equal(ours.depth(world.data, camera), depth)
+    finally:
+        ref.close()
+        ours.close()
+
+
 def test_overhead_camera_sees_every_object_where_it_stands(world):
     """Each object's top projects onto its own pixels, and the depth there is metric.
 
