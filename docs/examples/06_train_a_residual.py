@@ -14,6 +14,7 @@ in :doc:`/reproducing`) plays the same world once against the MPC alone.
 """
 
 import dataclasses
+import shutil
 import tempfile
 from pathlib import Path
 
@@ -94,3 +95,7 @@ for name in ("mpc", "mpc+rl"):
     squeezes = [round(f, 1) for f, _ in env.outcome.grip_forces]
     print(f"{name:7s} delivered: {info['is_success']}  squeezes [N]: {squeezes}")
     env.close()
+
+# %%
+# The run folder was a temporary one.
+shutil.rmtree(out.parent, ignore_errors=True)

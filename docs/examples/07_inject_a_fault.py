@@ -11,6 +11,7 @@ answering (the watchdog's actuator-gain estimate collapses and the arm stops saf
 """
 
 import json
+import shutil
 import tempfile
 from pathlib import Path
 
@@ -78,3 +79,7 @@ ax.set_xlabel("simulated time [s]")
 ax.set_title("injected faults (red) and watchdog detections (blue)")
 fig.tight_layout()
 plt.show()
+
+# %%
+# The run folder was a temporary one.
+shutil.rmtree(folder, ignore_errors=True)
