@@ -63,6 +63,8 @@ RUN_FILES = (
     "latency.png",
     "grip.png",
     "margins.png",
+    "online.json",
+    "online_policy.pt",
 )
 
 
@@ -222,6 +224,11 @@ class Session:
         resume: Continue the run recorded in ``out`` (its configuration must match): the
             episodes in ``out/episodes.jsonl`` are kept and :meth:`done` lists them.
         episodes: The number of episodes planned (saved in ``config.toml``), or None.
+        learn_online: Keep training the residual on the run's episodes
+            (:class:`~adaptarm.policies.online.OnlineResidual`; ``mpc+rl`` only, not with
+            ``resume``): True for the default settings, or an
+            :class:`~adaptarm.policies.online.OnlineConfig`. The learned policy is written to
+            ``out/online_policy.pt`` and what was learned to ``out/online.json``.
     """
 
     def __init__(
@@ -237,6 +244,7 @@ class Session:
         viewer: bool = False,
         resume: bool = False,
         episodes: int | None = None,
+        learn_online: Any = False,
     ) -> None:
         from adaptarm.controller.supervisor import Supervisor
         from adaptarm.controller.watchdog import (
@@ -267,6 +275,33 @@ class Session:
                 value=resume,
                 allowed="True or False",
             )
+        online_config = None
+        if not isinstance(learn_online, bool):
+            from adaptarm.policies.online import OnlineConfig
+
+            if not isinstance(learn_online, OnlineConfig):
+                raise ConfigError(
+                    f"expected true, false or an OnlineConfig, got {learn_online!r}",
+                    field="learn_online",
+                    value=learn_online,
+                    allowed="True, False or adaptarm.policies.online.OnlineConfig",
+                )
+            online_config, learn_online = learn_online, True
+        if learn_online and controller != "mpc+rl":
+            raise ConfigError(
+                "online learning trains the residual policy: it needs the mpc+rl controller",
+                field="learn_online",
+                value=learn_online,
+                allowed="True only with controller='mpc+rl'",
+            )
+        if learn_online and resume:
+            raise ConfigError(
+                "an online learner's critic and replay buffer are not saved, so a run that "
+                "learns online cannot be resumed",
+                field="learn_online",
+                value=learn_online,
+                allowed="False with resume",
+            )
         if resume and out is None:
             raise ConfigError(
                 "resume needs the folder of the run to continue",
@@ -296,7 +331,7 @@ class Session:
         self.controller = controller
         self.planned_episodes = episodes
         self.supervisor_config = _supervisor_config(supervisor_config)
-        self.residual = None
+        self.residual: Any = None
         if controller == "mpc+rl":
             try:
                 from adaptarm.policies.residual import load_default_policy
@@ -309,7 +344,12 @@ class Session:
                     allowed="mpc",
                 ) from err
             self.residual = load_default_policy()
-            if self.residual.adapt_grip:
+            if learn_online:
+                from adaptarm.policies.online import OnlineConfig, OnlineResidual
+
+                online_config = online_config or OnlineConfig(seed=seed)
+                self.residual = OnlineResidual(self.residual, online_config)
+            if self.residual.base.adapt_grip if learn_online else self.residual.adapt_grip:
                 # It was trained over the online grip memory: it runs with it.
                 self.supervisor_config = dataclasses.replace(
                     self.supervisor_config, adapt_grip=True
@@ -342,6 +382,9 @@ class Session:
             on_event=self._log,
         )
         self.watchdog.bind(self.supervisor.arm)
+        self.learn_online = learn_online
+        if learn_online:
+            self.residual.attach(self.supervisor)
         if self.injector is not None:
             self.injector.install_controller_faults(
                 self.supervisor.arm, self.supervisor.ik, lambda: self.world.time
@@ -426,6 +469,7 @@ class Session:
         run = {
             "seed": self.seed,
             "controller": self.controller,
+            **({"learn_online": self.residual.summary()["config"]} if self.learn_online else {}),
             "supervisor": {
                 k: v for k, v in dataclasses.asdict(self.supervisor_config).items() if v is not None
             },
@@ -573,6 +617,8 @@ class Session:
             self._io = None
             if self.injector is not None:
                 self.robot.finish()
+            if self.learn_online:
+                self.residual.end_episode(timed_out=outcome is None or outcome.timed_out)
         wall = time.perf_counter() - wall0
         for event in world.counters.events:  # the world's own events: pushes, crushes, drops
             self._log({"episode": k, "source": "world", **event})
@@ -736,9 +782,18 @@ class Session:
         return r
 
     def write_metrics(self) -> None:
-        """Write ``metrics.json`` atomically (after every episode, and at the end)."""
-        if self.out is not None:
-            atomic_write_json(self.out / "metrics.json", self.finish().to_dict())
+        """Write ``metrics.json`` atomically (after every episode, and at the end).
+
+        A run that learns online also writes ``online.json`` and ``online_policy.pt``.
+        """
+        if self.out is None:
+            return
+        atomic_write_json(self.out / "metrics.json", self.finish().to_dict())
+        if self.learn_online:
+            from adaptarm.policies.residual import save_policy
+
+            atomic_write_json(self.out / "online.json", self.residual.summary())
+            save_policy(self.residual.policy(), self.out / "online_policy.pt")
 
     def close(self) -> None:
         """Release the renderers and the viewer, and close the event log."""
@@ -907,6 +962,7 @@ def run(
     perception_factory: Callable[[Any], Any] | None = None,
     supervisor_config: Any = None,
     resume: bool = False,
+    learn_online: Any = False,
 ) -> RunResult:
     """Play ``episodes`` closed-loop episodes of ``scenario`` and return their metrics.
 
@@ -926,6 +982,8 @@ def run(
             overrides).
         resume: Continue the interrupted run in ``out``: the settings must match the stored
             ``config.toml``; recorded episodes are not played again.
+        learn_online: Keep training the residual on the run's episodes (``mpc+rl`` only;
+            see :class:`Session`).
 
     Returns:
         The run's :class:`RunResult`; the same numbers are in ``out/metrics.json``.
@@ -956,6 +1014,7 @@ def run(
         viewer=viewer,
         resume=resume,
         episodes=episodes,
+        learn_online=learn_online,
     )
     done = session.done()
     try:

@@ -158,6 +158,7 @@ def _cmd_run(args: argparse.Namespace) -> int:
             progress=progress,
             resume=args.resume is not None,
             supervisor_config={"adapt_grip": True} if args.adapt_grip else None,
+            learn_online=args.learn_online,
         )
     finally:
         for bar in bars:
@@ -232,6 +233,11 @@ def build_parser() -> argparse.ArgumentParser:
         "--adapt-grip",
         action="store_true",
         help="learn each material's mass and friction online, across episodes",
+    )
+    p.add_argument(
+        "--learn-online",
+        action="store_true",
+        help="keep training the residual on the run's episodes (mpc+rl; writes online_policy.pt)",
     )
     p.add_argument("--video", default=None, help="write an mp4 of the overhead camera here")
     p.add_argument("--viewer", action="store_true", help="open MuJoCo's viewer (needs a display)")

@@ -237,6 +237,10 @@ class ResidualPolicy:
         """The residual to apply from ``point`` on."""
         return self.action.residual(self.action_at(point))
 
+    def actor_state(self) -> dict[str, torch.Tensor]:
+        """A copy of the actor's weights, named as SB3's SAC actor's (``latent_pi.*``, ``mu.*``)."""
+        return {k: v.detach().clone() for k, v in self._actor.state_dict().items()}
+
     def env_config(self, config: EnvConfig) -> EnvConfig:
         """``config`` made the environment this policy's actions were trained for.
 
