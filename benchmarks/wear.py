@@ -11,7 +11,10 @@ on an arm whose joints get 3× friction and damping and 0.8× actuator gain from
 * ``gains-only``: the gains compensated, the friction estimated only (the controller of
   session 5);
 * ``fixed``: both estimated, neither compensated (``SupervisorConfig.adapt_gains`` and
-  ``adapt_friction`` False).
+  ``adapt_friction`` False);
+* ``rl``: ``adaptive`` with the shipped residual (``--controller mpc+rl``);
+* ``rl-online``: ``rl`` whose residual keeps training on the run's episodes
+  (``--learn-online``, :class:`~adaptarm.policies.online.OnlineResidual`).
 
 Prints JSON and a table (per method: success before and after the onset, the episodes from the
 onset until an episode delivers every object again, time per episode), and writes
@@ -32,11 +35,14 @@ from adaptarm.sim.scenario import load_scenario
 
 #: Seeds from here on are not used by any test.
 SEED_BASE = 7000
-#: method → the supervisor settings it changes.
-METHODS: dict[str, dict[str, bool]] = {
-    "adaptive": {"adapt_gains": True, "adapt_friction": True},
-    "gains-only": {"adapt_gains": True, "adapt_friction": False},
-    "fixed": {"adapt_gains": False, "adapt_friction": False},
+_ADAPTIVE = {"adapt_gains": True, "adapt_friction": True}
+#: method → the settings of ``adaptarm.run`` it changes.
+METHODS: dict[str, dict[str, Any]] = {
+    "adaptive": {"supervisor_config": _ADAPTIVE},
+    "gains-only": {"supervisor_config": {"adapt_gains": True, "adapt_friction": False}},
+    "fixed": {"supervisor_config": {"adapt_gains": False, "adapt_friction": False}},
+    "rl": {"supervisor_config": _ADAPTIVE, "controller": "mpc+rl"},
+    "rl-online": {"supervisor_config": _ADAPTIVE, "controller": "mpc+rl", "learn_online": True},
 }
 
 
@@ -74,7 +80,7 @@ def main(argv: list[str] | None = None) -> dict[str, Any]:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--episodes", type=int, default=10)
     parser.add_argument("--scenario", default="worn-arm")
-    parser.add_argument("--methods", default=",".join(METHODS))
+    parser.add_argument("--methods", default="adaptive,gains-only,fixed")
     parser.add_argument("--out", default="runs/bench_wear")
     args = parser.parse_args(argv)
     scenario = load_scenario(args.scenario)
@@ -94,7 +100,7 @@ def main(argv: list[str] | None = None) -> dict[str, Any]:
             episodes=args.episodes,
             seed=SEED_BASE,
             out=Path(args.out) / name,
-            supervisor_config=METHODS[name],
+            **METHODS[name],
         )
         detail = r.episodes_detail
         fractions = [e.delivered / e.objects if e.objects else 0.0 for e in detail]
