@@ -363,8 +363,8 @@ def build_parser(parser: argparse.ArgumentParser | None = None) -> argparse.Argu
     parser.add_argument(
         "--methods",
         default=None,
-        help="comma-separated subset of mpc, mpc+rl, mpc+adapt, mpc+rl+adapt (overrides "
-        "--no-rl and --adapt)",
+        help="comma-separated subset of mpc, mpc+rl, mpc+adapt, mpc+rl+adapt, or '' for the "
+        "--baseline models alone (overrides --no-rl and --adapt)",
     )
     parser.add_argument("--baseline", action="append", default=[], help="NAME=ZIP (SB3 model)")
     parser.add_argument("--curves", default=None, help="a training run folder to plot")
@@ -398,9 +398,9 @@ def run(args: argparse.Namespace, parser: argparse.ArgumentParser) -> dict[str, 
         methods.append(("mpc+rl", args.policy))
     if args.adapt:
         methods += [(f"{m}+adapt", spec) for m, spec in methods]
-    if args.methods:
+    if args.methods is not None:
         known = {"mpc": None, "mpc+rl": args.policy, "mpc+adapt": None, "mpc+rl+adapt": args.policy}
-        wanted = args.methods.split(",")
+        wanted = [m for m in args.methods.split(",") if m]  # "": the baselines alone
         unknown = [m for m in wanted if m not in known]
         if unknown:
             parser.error(f"unknown method(s) {', '.join(unknown)}; from {', '.join(known)}")
