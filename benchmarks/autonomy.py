@@ -4,7 +4,7 @@ Run: ``.venv/bin/python benchmarks/autonomy.py [--episodes 50] [--scenarios defa
 [--out runs/bench_autonomy] [--first K]`` (``--first`` starts at seed 1000 + K, so that two
 processes can share a run: ``--episodes 25`` and ``--episodes 25 --first 25``; then
 ``--merge DIR,DIR`` adds up the runs recorded in those ``--out`` folders without playing any
-episode). Prints JSON
+episode; ``--resume`` continues a killed run in ``--out`` with the same arguments). Prints JSON
 then a table against the issue's targets (MPC alone, no learning): default ≥ 98 % delivered,
 moving ≥ 95 %, cluttered ≥ 95 %, dim-light ≥ 90 % delivered or correctly reported, infeasible
 100 % of bad objects reported; 0 crushed, 0 safety violations everywhere; real-time factor ≥ 1
@@ -117,6 +117,11 @@ def main(argv: list[str] | None = None) -> dict[str, Any]:
         help="index of the first episode (seed 1000 + first): splits a run over processes",
     )
     parser.add_argument(
+        "--resume",
+        action="store_true",
+        help="continue each scenario's run in --out where it stopped (same --episodes, --first)",
+    )
+    parser.add_argument(
         "--merge",
         default=None,
         help="comma-separated --out folders of earlier runs to add up (nothing is played)",
@@ -142,12 +147,13 @@ def main(argv: list[str] | None = None) -> dict[str, Any]:
     ]
     for name in args.scenarios.split(","):
         if merge is not None:
-            folders = [folder / name for folder in merge]
+            folders = [folder / Path(name).stem for folder in merge]
             m = merged(folders)
         else:
             seed = SEED_BASE + args.first
-            folders = [Path(args.out) / name]
-            m = run(name, episodes=args.episodes, seed=seed, out=folders[0]).to_dict()
+            folders = [Path(args.out) / Path(name).stem]  # a built-in name, or a file
+            again = args.resume and (folders[0] / "config.toml").is_file()
+            m = run(name, episodes=args.episodes, seed=seed, out=folders[0], resume=again).to_dict()
         target = TARGETS.get(name, math.nan)
         ok = (
             m["success_rate"] >= target

@@ -22,3 +22,21 @@ def test_default_episode_with_camera_perception(tmp_path):
     metrics = json.loads((tmp_path / "metrics.json").read_text())
     assert metrics["episodes"] == 1
     assert (tmp_path / "report.html").exists()
+
+
+def test_autonomy_benchmark_resumes_where_it_stopped(tmp_path, capsys):
+    """``benchmarks/autonomy.py --resume`` adds episodes to a run without replaying any."""
+    from pathlib import Path
+
+    from adaptarm.benchmarks.autonomy import main
+    from adaptarm.runlog import read_events
+
+    tiny = Path(__file__).parent / "scenarios" / "tiny.toml"
+    args = ["--scenarios", str(tiny), "--out", str(tmp_path)]
+    first = main([*args, "--episodes", "1"])
+    assert first["scenarios"][str(tiny)]["episodes"] == 1
+    second = main([*args, "--episodes", "2", "--resume"])
+    assert second["scenarios"][str(tiny)]["episodes"] == 2
+    records = read_events(tmp_path / "tiny" / "episodes.jsonl")
+    assert [r["record"]["episode"] for r in records] == [0, 1]
+    assert "tiny" in capsys.readouterr().out
