@@ -631,6 +631,11 @@ class Supervisor:
         self._put_back: Grasp | None = None
         #: Lifts of the object in hand that it slipped out of (each doubles the next squeeze).
         self._lift_slips = 0
+        #: Whether the object handled now may be deferred (not a deferred one's second try);
+        #: the label of the one just deferred, and the deliveries counted when it was.
+        self._deferrable = False
+        self._deferred: str | None = None
+        self._deferred_at = 0
         #: Force change [N] that stopped the last descent to a grasp, or None.
         self._descent_contact: float | None = None
         self._object_left = False  # the rangefinder lost the object in the blind descent
@@ -1158,6 +1163,11 @@ class Supervisor:
         self.arm.reset(io.time, s.q, s.v)
         self._event("episode_start", time_limit=limit)
         handled: list[FloatArray] = []  # perceived positions already attempted or reported
+        # Objects whose every grasp failed before a hold (a finger met a neighbour, or the
+        # wrist camera's estimate kept jumping between them): (position, label, deliveries
+        # then). In clutter that is mostly the neighbours' doing, so each is tried once more
+        # after another object has been delivered (the neighbours have changed).
+        deferred: list[tuple[FloatArray, str, int]] = []
         pending: tuple[Any, BinSpec] | None = None  # released, awaiting verification
         last_look = False  # the scene was looked at again before the final reports
         try:
@@ -1185,10 +1195,15 @@ class Supervisor:
                         self._bin_seen.setdefault(held_in.name, []).append(neighbour_of(est))
                 q_now = io.sensors().q
 
+                def near(est: Any, p: FloatArray) -> bool:
+                    return bool(np.linalg.norm(np.asarray(est.position)[:2] - p[:2]) < 0.03)
+
                 def fresh(est: Any) -> bool:
-                    return not self._in_bin(est) and not any(
-                        np.linalg.norm(np.asarray(est.position)[:2] - p[:2]) < 0.03 for p in handled
-                    )
+                    if self._in_bin(est) or any(near(est, p) for p in handled):
+                        return False
+                    # A deferred object waits until another object has been delivered.
+                    done = len(self._outcome.delivered)
+                    return not any(near(est, p) and done <= n for p, _, n in deferred)
 
                 # Reports wait until nothing else can be done: in clutter an object that is
                 # uncertain, or looks too wide (two touching objects seen as one), is often
@@ -1232,13 +1247,22 @@ class Supervisor:
                 est = min(candidates, key=lambda c: (c[0], c[1]))[2]
                 self._target = est
                 self._neighbours = neighbours_of(scene.objects, est)
+                retry = next((d for d in deferred if near(est, d[0])), None)
+                if retry is not None:
+                    deferred.remove(retry)
+                    self._event("deferred_retry", object=_label(est), first=retry[1])
                 handled.append(np.asarray(est.position))
+                self._deferrable = retry is None
                 released = yield from self._handle(est)
                 if released is not None:
                     pending = released
+                elif self._deferred is not None:
+                    handled.pop()
+                    deferred.append((np.asarray(est.position), self._deferred, self._deferred_at))
         except _Stop:
             self._outcome.timed_out = True
             self._event("timeout", time=io.time)
+        self._outcome.failed.extend(label for _, label, _ in deferred)  # never tried again
         self._outcome.time = io.time
         self._event(
             "episode_end",
@@ -1309,8 +1333,10 @@ class Supervisor:
         bin_spec = self._bin_for(est.material)
         assert bin_spec is not None  # checked by _feasibility
         self._lift_slips = 0
+        self._deferred = None
         budget = self.config.max_attempts
         attempt = -1
+        held = False  # some attempt got as far as a confirmed grasp
         while attempt + 1 < budget:
             attempt += 1
             self._enter(Phase.GRASP, object=label, attempt=attempt)
@@ -1347,6 +1373,7 @@ class Supervisor:
                         self._event("target_moved", moved=moved, stage="retry")
                     self._neighbours = neighbours_of(scene.objects, est)
                 continue
+            held = True
             self._enter(Phase.TRANSPORT, object=label, bin=bin_spec.name)
             self._target = None  # carried: no longer a target to track on the table
             carried = yield from self._transport(est, grasp, bin_spec)
@@ -1362,6 +1389,11 @@ class Supervisor:
             yield from self._release()
             self._placed[bin_spec.name].append(self._released_footprint(est, grasp))
             return est, bin_spec
+        if self._deferrable and not held and attempt + 1 >= budget:
+            # Every grasp failed before a hold: try it again once its neighbours have changed.
+            self._deferred, self._deferred_at = label, len(self._outcome.delivered)
+            self._event("deferred", object=label, attempts=attempt + 1)
+            return None
         self._outcome.failed.append(label)
         return None
 

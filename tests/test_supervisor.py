@@ -358,3 +358,54 @@ def test_a_learned_residual_raises_the_squeeze_only_to_half_the_crush_limit():
     assert sup._with_residual(9.0) == 4.0
     sup._residual = Residual()
     assert sup._with_residual(9.0) == 9.0
+
+
+def _failing_grasps(monkeypatch, failures: int) -> None:
+    """Make the first ``failures`` grasp attempts fail before a hold (as a blocked descent)."""
+    calls = [0]
+    real = Supervisor._grasp
+
+    def grasp(self, est, alternative):
+        calls[0] += 1
+        if calls[0] <= failures:
+            yield from self._advance(0.1)
+            return None
+        return (yield from real(self, est, alternative))
+
+    monkeypatch.setattr(Supervisor, "_grasp", grasp)
+
+
+def test_an_object_whose_grasps_all_failed_is_tried_again_after_a_delivery(monkeypatch):
+    """In clutter a neighbour often blocks every grasp of an object until it is sorted away.
+
+    The first object's both attempts fail before a hold: it is deferred, the other object is
+    delivered, then the first is tried once more and delivered (before, it stayed failed).
+    """
+    data = load_scenario("default").to_dict()
+    data["objects"] = [o for o in data["objects"] if o["name"] in ("wood_block", "plastic_box")]
+    data["randomize"] = {"position": 0.0, "yaw": 0.0}
+    data["sim"]["episode_time"] = 60.0
+    _failing_grasps(monkeypatch, failures=2)
+    config = SupervisorConfig(max_attempts=2)
+    with supervised_episode(scenario_from_dict(data), config) as (sup, events, world):
+        kinds = [e["event"] for e in events]
+        assert "deferred" in kinds and "deferred_retry" in kinds, kinds
+        assert kinds.index("deferred") < kinds.index("verified") < kinds.index("deferred_retry")
+        deferred = next(e for e in events if e["event"] == "deferred")["object"]
+        retried = next(e for e in events if e["event"] == "deferred_retry")["first"]
+        assert retried == deferred
+        assert sum(bool(t.bin) for t in world.truth()) == 2
+        assert sup.safety.report.total == 0
+
+
+def test_a_deferred_object_with_nothing_else_to_do_fails_and_the_episode_ends(monkeypatch):
+    """Alone, a deferred object waits for a delivery that never comes: it counts as failed."""
+    scenario = load_scenario(Path(__file__).parent / "scenarios" / "tiny.toml")
+    _failing_grasps(monkeypatch, failures=100)
+    config = SupervisorConfig(max_attempts=2, episode_time=30.0)
+    with supervised_episode(scenario, config) as (_sup, events, _world):
+        kinds = [e["event"] for e in events]
+        assert kinds.count("deferred") == 1 and "deferred_retry" not in kinds, kinds
+        end = next(e for e in events if e["event"] == "episode_end")
+        assert end["failed"] == 1 and end["delivered"] == 0
+        assert "timeout" not in kinds  # it ended by itself, long before its 30 s
