@@ -1644,9 +1644,9 @@ class Supervisor:
 
         A learned offset may lower the squeeze, or raise it up to ``RESIDUAL_SQUEEZE_FRACTION``
         of the held object's crush limit, never beyond (a squeeze the supervisor's own model
-        asks for above that is kept). In session 6 a residual that raised squeezes to the
-        crush limit itself crushed plastic boxes in 4 of 60 disturbed episodes, with contact
-        peaks of 1.2–1.6 × the limit; the supervisor's own squeezes never came near it.
+        asks for above that is kept): whatever a policy outputs, the learned part of a squeeze
+        keeps half the crush limit in reserve. (The session-6 crushes that prompted it were
+        the benchmark's fault — it fed the policy through the wrong action scaling.)
         """
         offset = self._residual.grip_force
         if offset <= 0.0:
