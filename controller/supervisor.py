@@ -115,6 +115,9 @@ DESCENT_WINDOW = 0.5
 LEFT_STEPS = 5
 #: Highest squeeze a learned residual may raise the grip to, as a fraction of the crush limit.
 RESIDUAL_SQUEEZE_FRACTION = 0.5
+#: Objects within this distance [m] (centre to centre) of a deferred one are its neighbours:
+#: it is tried again once one of them has gone (see ``Supervisor.episode``).
+DEFER_NEIGHBOURHOOD = 0.10
 #: How far [m] from where the rangefinder lost it the wrist camera looks for the object.
 LOST_RADIUS = 0.12
 #: Largest distance [m] of a class-uncertain wrist detection from the tracked target for it to
@@ -1165,9 +1168,10 @@ class Supervisor:
         handled: list[FloatArray] = []  # perceived positions already attempted or reported
         # Objects whose every grasp failed before a hold (a finger met a neighbour, or the
         # wrist camera's estimate kept jumping between them): (position, label, deliveries
-        # then). In clutter that is mostly the neighbours' doing, so each is tried once more
-        # after another object has been delivered (the neighbours have changed).
-        deferred: list[tuple[FloatArray, str, int]] = []
+        # then, the neighbours' positions then). In clutter that is mostly the neighbours'
+        # doing, so each is tried once more when one of its neighbours (within
+        # DEFER_NEIGHBOURHOOD) has gone — or, with none, after another delivery.
+        deferred: list[tuple[FloatArray, str, int, list[FloatArray]]] = []
         pending: tuple[Any, BinSpec] | None = None  # released, awaiting verification
         last_look = False  # the scene was looked at again before the final reports
         try:
@@ -1198,12 +1202,20 @@ class Supervisor:
                 def near(est: Any, p: FloatArray) -> bool:
                     return bool(np.linalg.norm(np.asarray(est.position)[:2] - p[:2]) < 0.03)
 
-                def fresh(est: Any) -> bool:
+                def waiting(
+                    entry: tuple[FloatArray, str, int, list[FloatArray]], present: list[Any]
+                ) -> bool:
+                    _, _, done, around = entry
+                    if around:  # every neighbour it had is still there
+                        return all(any(near(o, p) for o in present) for p in around)
+                    return len(self._outcome.delivered) <= done
+
+                present = [*scene.objects, *getattr(scene, "uncertain", [])]
+
+                def fresh(est: Any, present: list[Any] = present) -> bool:
                     if self._in_bin(est) or any(near(est, p) for p in handled):
                         return False
-                    # A deferred object waits until another object has been delivered.
-                    done = len(self._outcome.delivered)
-                    return not any(near(est, p) and done <= n for p, _, n in deferred)
+                    return not any(near(est, d[0]) and waiting(d, present) for d in deferred)
 
                 # Reports wait until nothing else can be done: in clutter an object that is
                 # uncertain, or looks too wide (two touching objects seen as one), is often
@@ -1258,11 +1270,20 @@ class Supervisor:
                     pending = released
                 elif self._deferred is not None:
                     handled.pop()
-                    deferred.append((np.asarray(est.position), self._deferred, self._deferred_at))
+                    here = np.asarray(est.position)
+                    around = [
+                        np.asarray(o.position)
+                        for o in scene.objects
+                        if o is not est
+                        and 0.03
+                        <= np.linalg.norm(np.asarray(o.position)[:2] - here[:2])
+                        < DEFER_NEIGHBOURHOOD
+                    ]
+                    deferred.append((here, self._deferred, self._deferred_at, around))
         except _Stop:
             self._outcome.timed_out = True
             self._event("timeout", time=io.time)
-        self._outcome.failed.extend(label for _, label, _ in deferred)  # never tried again
+        self._outcome.failed.extend(d[1] for d in deferred)  # never tried again
         self._outcome.time = io.time
         self._event(
             "episode_end",
