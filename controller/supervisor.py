@@ -115,9 +115,6 @@ DESCENT_WINDOW = 0.5
 LEFT_STEPS = 5
 #: Highest squeeze a learned residual may raise the grip to, as a fraction of the crush limit.
 RESIDUAL_SQUEEZE_FRACTION = 0.5
-#: Objects within this distance [m] (centre to centre) of a deferred one are its neighbours:
-#: it is tried again once one of them has gone (see ``Supervisor.episode``).
-DEFER_NEIGHBOURHOOD = 0.10
 #: How far [m] from where the rangefinder lost it the wrist camera looks for the object.
 LOST_RADIUS = 0.12
 #: Largest distance [m] of a class-uncertain wrist detection from the tracked target for it to
@@ -634,11 +631,6 @@ class Supervisor:
         self._put_back: Grasp | None = None
         #: Lifts of the object in hand that it slipped out of (each doubles the next squeeze).
         self._lift_slips = 0
-        #: Whether the object handled now may be deferred (not a deferred one's second try);
-        #: the label of the one just deferred, and the deliveries counted when it was.
-        self._deferrable = False
-        self._deferred: str | None = None
-        self._deferred_at = 0
         #: Force change [N] that stopped the last descent to a grasp, or None.
         self._descent_contact: float | None = None
         self._object_left = False  # the rangefinder lost the object in the blind descent
@@ -1166,12 +1158,6 @@ class Supervisor:
         self.arm.reset(io.time, s.q, s.v)
         self._event("episode_start", time_limit=limit)
         handled: list[FloatArray] = []  # perceived positions already attempted or reported
-        # Objects whose every grasp failed before a hold (a finger met a neighbour, or the
-        # wrist camera's estimate kept jumping between them): (position, label, deliveries
-        # then, the neighbours' positions then). In clutter that is mostly the neighbours'
-        # doing, so each is tried once more when one of its neighbours (within
-        # DEFER_NEIGHBOURHOOD) has gone — or, with none, after another delivery.
-        deferred: list[tuple[FloatArray, str, int, list[FloatArray]]] = []
         pending: tuple[Any, BinSpec] | None = None  # released, awaiting verification
         last_look = False  # the scene was looked at again before the final reports
         try:
@@ -1199,23 +1185,10 @@ class Supervisor:
                         self._bin_seen.setdefault(held_in.name, []).append(neighbour_of(est))
                 q_now = io.sensors().q
 
-                def near(est: Any, p: FloatArray) -> bool:
-                    return bool(np.linalg.norm(np.asarray(est.position)[:2] - p[:2]) < 0.03)
-
-                def waiting(
-                    entry: tuple[FloatArray, str, int, list[FloatArray]], present: list[Any]
-                ) -> bool:
-                    _, _, done, around = entry
-                    if around:  # every neighbour it had is still there
-                        return all(any(near(o, p) for o in present) for p in around)
-                    return len(self._outcome.delivered) <= done
-
-                present = [*scene.objects, *getattr(scene, "uncertain", [])]
-
-                def fresh(est: Any, present: list[Any] = present) -> bool:
-                    if self._in_bin(est) or any(near(est, p) for p in handled):
-                        return False
-                    return not any(near(est, d[0]) and waiting(d, present) for d in deferred)
+                def fresh(est: Any) -> bool:
+                    return not self._in_bin(est) and not any(
+                        np.linalg.norm(np.asarray(est.position)[:2] - p[:2]) < 0.03 for p in handled
+                    )
 
                 # Reports wait until nothing else can be done: in clutter an object that is
                 # uncertain, or looks too wide (two touching objects seen as one), is often
@@ -1259,31 +1232,13 @@ class Supervisor:
                 est = min(candidates, key=lambda c: (c[0], c[1]))[2]
                 self._target = est
                 self._neighbours = neighbours_of(scene.objects, est)
-                retry = next((d for d in deferred if near(est, d[0])), None)
-                if retry is not None:
-                    deferred.remove(retry)
-                    self._event("deferred_retry", object=_label(est), first=retry[1])
                 handled.append(np.asarray(est.position))
-                self._deferrable = retry is None
                 released = yield from self._handle(est)
                 if released is not None:
                     pending = released
-                elif self._deferred is not None:
-                    handled.pop()
-                    here = np.asarray(est.position)
-                    around = [
-                        np.asarray(o.position)
-                        for o in scene.objects
-                        if o is not est
-                        and 0.03
-                        <= np.linalg.norm(np.asarray(o.position)[:2] - here[:2])
-                        < DEFER_NEIGHBOURHOOD
-                    ]
-                    deferred.append((here, self._deferred, self._deferred_at, around))
         except _Stop:
             self._outcome.timed_out = True
             self._event("timeout", time=io.time)
-        self._outcome.failed.extend(d[1] for d in deferred)  # never tried again
         self._outcome.time = io.time
         self._event(
             "episode_end",
@@ -1354,10 +1309,8 @@ class Supervisor:
         bin_spec = self._bin_for(est.material)
         assert bin_spec is not None  # checked by _feasibility
         self._lift_slips = 0
-        self._deferred = None
         budget = self.config.max_attempts
         attempt = -1
-        held = False  # some attempt got as far as a confirmed grasp
         while attempt + 1 < budget:
             attempt += 1
             self._enter(Phase.GRASP, object=label, attempt=attempt)
@@ -1394,7 +1347,6 @@ class Supervisor:
                         self._event("target_moved", moved=moved, stage="retry")
                     self._neighbours = neighbours_of(scene.objects, est)
                 continue
-            held = True
             self._enter(Phase.TRANSPORT, object=label, bin=bin_spec.name)
             self._target = None  # carried: no longer a target to track on the table
             carried = yield from self._transport(est, grasp, bin_spec)
@@ -1410,11 +1362,6 @@ class Supervisor:
             yield from self._release()
             self._placed[bin_spec.name].append(self._released_footprint(est, grasp))
             return est, bin_spec
-        if self._deferrable and not held and attempt + 1 >= budget:
-            # Every grasp failed before a hold: try it again once its neighbours have changed.
-            self._deferred, self._deferred_at = label, len(self._outcome.delivered)
-            self._event("deferred", object=label, attempts=attempt + 1)
-            return None
         self._outcome.failed.append(label)
         return None
 

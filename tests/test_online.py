@@ -89,9 +89,9 @@ def test_online_learning_settings_are_checked():
 
 def test_cli_learn_online_without_the_residual_is_a_one_line_error(tmp_path):
     """``adaptarm run --learn-online`` with the default ``mpc`` controller exits 2, one line."""
+    args = ["run", "--scenario", str(TINY), "--learn-online", "--out", str(tmp_path / "run")]
     proc = subprocess.run(
-        [sys.executable, "-m", "adaptarm.cli", "run", "--scenario", str(TINY), "--learn-online"]
-        + ["--out", str(tmp_path / "run")],
+        [sys.executable, "-m", "adaptarm.cli", *args],
         capture_output=True,
         text=True,
         timeout=300,
