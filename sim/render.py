@@ -126,7 +126,7 @@ class Renderer:
         # mujoco.Renderer's context allocates the model's whole offscreen buffer (1280×960,
         # multisampled) and clears and resolves all of it every frame: with the buffer made
         # the image's size while the context is created, the pixels are the same and a
-        # 160×120 frame costs about half (benchmarks/sim.py times the frames).
+        # 160×120 or 320×240 frame costs a third less (benchmarks/sim.py: 19.0 → 12.7 ms).
         glob = model.vis.global_
         full = (glob.offwidth, glob.offheight)
         glob.offwidth, glob.offheight = width, height
