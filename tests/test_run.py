@@ -4,6 +4,8 @@ from __future__ import annotations
 
 import json
 
+import pytest
+
 from adaptarm.api import run
 
 
@@ -24,6 +26,7 @@ def test_default_episode_with_camera_perception(tmp_path):
     assert (tmp_path / "report.html").exists()
 
 
+@pytest.mark.expensive  # two camera episodes (~20 s); run resume itself is in test_resume.py
 def test_autonomy_benchmark_resumes_where_it_stopped(tmp_path, capsys):
     """``benchmarks/autonomy.py --resume`` adds episodes to a run without replaying any."""
     from pathlib import Path
