@@ -343,13 +343,14 @@ class Session:
                     value=controller,
                     allowed="mpc",
                 ) from err
-            self.residual = load_default_policy()
+            policy = load_default_policy()
+            self.residual = policy
             if learn_online:
                 from adaptarm.policies.online import OnlineConfig, OnlineResidual
 
                 online_config = online_config or OnlineConfig(seed=seed)
-                self.residual = OnlineResidual(self.residual, online_config)
-            if self.residual.base.adapt_grip if learn_online else self.residual.adapt_grip:
+                self.residual = OnlineResidual(policy, online_config)
+            if policy.adapt_grip:
                 # It was trained over the online grip memory: it runs with it.
                 self.supervisor_config = dataclasses.replace(
                     self.supervisor_config, adapt_grip=True
