@@ -48,6 +48,15 @@ FloatArray = npt.NDArray[np.float64]
 #: The joint-friction fit takes every this many physics steps' residual (it costs ~30 µs).
 FRICTION_EVERY = 4
 
+# The limit brake (ArmController.step). Where a joint would stop is this far inside its limits:
+# 3 mrad inside the safety monitor's 5 mrad margin.
+BRAKE_STOP_INSET = 0.008  # [rad]
+# Its speed profile assumes q̈max (planned motion uses at most the planner's fraction of it, so
+# it never brakes a plan); it starts this early for the torque rate limit's ramp to τmax.
+BRAKE_LEAD = 0.005  # [s]
+BRAKE_DAMPING = 10.0  # × kd: brake torque per rad/s above the allowed speed
+BRAKE_STIFFNESS = 40.0  # × kp: brake torque per rad past the stop point
+
 
 @dataclass
 class ArmCounters:
@@ -58,6 +67,7 @@ class ArmCounters:
         statuses: Ticks per :class:`MpcStatus` value.
         rate_limited: Physics steps on which the torque rate limiter changed the command.
         saturated: Physics steps on which the final clip to τmax changed the command.
+        limit_braked: Physics steps on which the limit brake acted on some joint.
         solve_times: Wall time of each MPC tick [s].
     """
 
@@ -65,6 +75,7 @@ class ArmCounters:
     statuses: dict[str, int] = field(default_factory=lambda: {s.value: 0 for s in MpcStatus})
     rate_limited: int = 0
     saturated: int = 0
+    limit_braked: int = 0
     solve_times: list[float] = field(default_factory=list)
 
 
@@ -126,6 +137,13 @@ class ArmController:
         self._state_prev: tuple[FloatArray, FloatArray, float] | None = None
         #: Whether the last command was clipped to τmax on some joint.
         self.saturated = False
+        #: Whether the limit brake acted on the last command.
+        self.limit_braking = False
+        lim = self.limits
+        self._stop_lo = lim.q_min + BRAKE_STOP_INSET
+        self._stop_hi = lim.q_max - BRAKE_STOP_INSET
+        self._brake_c = BRAKE_DAMPING * self.inner.config.kd
+        self._brake_k = BRAKE_STIFFNESS * self.inner.config.kp
         self._payloads = (Payload(self.inner.model), Payload(self.mpc.model))
 
     @property
@@ -179,6 +197,7 @@ class ArmController:
             self.friction.reset()
         self._state_prev = None
         self.saturated = False
+        self.limit_braking = False
         self.target = None
         self.last_result = None
         self.counters = ArmCounters()
@@ -294,6 +313,7 @@ class ArmController:
         self._a_prev = a_ref
         self.reference = (q_ref, v_ref, a_ref)
         tau = self.inner.torque(q, v, q_ref, v_ref, a_ref, width)
+        tau = self._limit_brake(q, v, tau)
         tau = self.adaptation.compensate(tau + self.friction.compensation(v_ref))
         if self._tau_prev is not None:
             step = self.limits.dtau_max * self.physics_dt
@@ -307,3 +327,31 @@ class ArmController:
         tau = clipped
         self._tau_prev = tau
         return tau
+
+    def _limit_brake(self, q: FloatArray, v: FloatArray, tau: FloatArray) -> FloatArray:
+        """Add braking torque on joints that could no longer stop inside their limits.
+
+        The MPC replans from the measured state every tick and the impedance only tracks its
+        plan, so a torque the models do not know (a finger pressed on the table, a push) that
+        drives a joint toward its limit is resisted by ten milliseconds' tracking error alone,
+        and every plan is anchored where the arm has been pushed to — seen: joint 6 driven
+        0.6 rad/s into its limit by a contact while the MPC braked at q̈max on paper. This
+        brake is the inner loop's own reflex, as libfranka's position-limit reflex is the
+        robot's: a joint moving toward its limit faster than ``sqrt(2 q̈max s)`` (s: distance
+        to the stop point ``BRAKE_STOP_INSET`` inside the limit, less ``BRAKE_LEAD`` of
+        travel) gets a damping torque on the excess speed, and one past the stop point a
+        spring back; the torque rate limiter and the τmax clip still apply after it.
+        """
+        up = self._stop_hi - q  # distance to the upper stop point, ≥ 0 inside
+        down = q - self._stop_lo
+        a = self.limits.a_max
+        v_up = np.sqrt(2.0 * a * np.maximum(up - BRAKE_LEAD * np.maximum(v, 0.0), 0.0))
+        v_down = np.sqrt(2.0 * a * np.maximum(down + BRAKE_LEAD * np.minimum(v, 0.0), 0.0))
+        over = np.maximum(v - v_up, 0.0) - np.maximum(-v_down - v, 0.0)  # signed excess
+        past = np.minimum(up, 0.0) - np.minimum(down, 0.0)  # signed, negative above
+        active = (over != 0.0) | (past != 0.0)
+        self.limit_braking = bool(active.any())
+        if not self.limit_braking:
+            return tau
+        self.counters.limit_braked += 1
+        return tau - self._brake_c * over + self._brake_k * past

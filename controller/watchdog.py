@@ -39,6 +39,10 @@ actuator gains            the arm controller's fitted gain     the arm controlle
 torque saturation         the command clipped to τmax for      safe stop
                           ``saturation_time``
                           (``W_TORQUE_SATURATED``)
+joint limits              the arm controller's limit brake     the brake itself (damping on the
+                          acting: a joint could no longer      excess speed, a spring past its
+                          stop inside its limit                stop point); reported
+                          (``W_LIMIT_BRAKE``)
 MPC                       holding after repeated failures for  safe stop
                           ``mpc_hold_time`` (``W_MPC_HOLD``)
 IK                        a solver failure (any status but     retried ``ik_retries`` times from
@@ -656,6 +660,9 @@ class Watchdog:
         elif self._saturated_since is not None:
             self._saturated_since = None
             self._flag("torque", None)
+        # The arm controller's limit brake acting (something unplanned drives a joint toward
+        # its limit): reported as an onset and a recovery; the brake itself is the response.
+        self._flag("limits", "W_LIMIT_BRAKE" if getattr(arm, "limit_braking", False) else None)
 
     # ------------------------------------------------------------------ safe stop
     def safe_hold(self, robot: Any, arm: Any, stop: SafeStop | SimulationError) -> dict[str, Any]:

@@ -383,3 +383,60 @@ def test_buffered_qp_equals_a_plain_casadi_call(mpc):
         plain = np.asarray(mpc._qp(**args)["x"]).ravel()
         np.testing.assert_allclose(mpc._sol_x, plain, rtol=0, atol=1e-12)
         q, v, _ = result.plan.sample(0.01 * (k + 1))
+
+
+def _pushed_into_the_limit(
+    joint: int, torque: float, brake: bool
+) -> tuple[float, float, ArmController]:
+    """Hold the TCP while an unmodelled joint torque pushes ``joint`` toward its upper limit.
+
+    Returns the highest measured position of that joint, the highest joint speed as a share
+    of its limit, and the controller. The arm starts
+    0.06 rad inside the limit; the push, built up over 0.1 s as a contact's force is, stands
+    for a finger pressed on the table (the DDPG + HER baseline drove joint 6 through its limit
+    that way).
+    """
+    world = World(load_scenario("default"), seed=0)
+    arm = ArmController(world.timestep)
+    if not brake:
+        arm._limit_brake = lambda q, v, tau: tau  # type: ignore[method-assign]
+    limits = world.limits
+    q0 = np.array(Q_READY, dtype=np.float64)
+    q0[joint] = limits.q_max[joint] - 0.06
+    dof = world._arm_dof[joint]
+    world.data.qpos[world._arm_qpos] = q0
+    s = world.sensors()
+    arm.reset(world.time, s.q, s.v)
+    T = arm.mpc.tcp_pose(q0)
+    arm.set_target(PoseTarget(position=T.translation.copy(), rotation=T.rotation.copy()))
+    highest, speed, tau_prev = -np.inf, 0.0, None
+    for _ in range(1500):
+        s = world.sensors()
+        tau = arm.step(world.time, s.q, s.v, s.gripper_width, tau_measured=s.tau)
+        assert np.all(np.abs(tau) <= limits.tau_max)
+        if tau_prev is not None:
+            assert np.all(np.abs(tau - tau_prev) <= limits.dtau_max * world.timestep + 1e-9)
+        tau_prev = tau
+        world.data.qfrc_applied[dof] = torque * min(world.time / 0.1, 1.0)
+        world.step(tau)
+        s = world.sensors()
+        highest = max(highest, float(s.q[joint]))
+        speed = max(speed, float(np.max(np.abs(s.v) / limits.v_max)))
+    world.close()
+    return highest, speed, arm
+
+
+@pytest.mark.parametrize("joint, torque", [(5, 8.0), (3, 30.0)])
+def test_limit_brake_stops_a_pushed_joint_inside_its_limit(joint, torque):
+    """A joint pushed by a torque the models do not know stops inside the monitor's margin.
+
+    Without the brake the same push carries the joint past its hard limit: the MPC replans
+    from where the push brought the arm and the impedance resists with one tick's error.
+    """
+    limit = float(PANDA_LIMITS.q_max[joint])
+    highest, speed, arm = _pushed_into_the_limit(joint, torque, brake=True)
+    assert highest <= limit - 0.005, f"joint {joint + 1} reached {highest:.4f} (limit {limit})"
+    assert speed <= 1.0
+    assert arm.counters.limit_braked > 0
+    unbraked, _, _ = _pushed_into_the_limit(joint, torque, brake=False)
+    assert unbraked > limit - 0.005, "the push must be one the controller alone does not stop"
