@@ -38,6 +38,13 @@ HAND_CLEARANCE = 0.037
 #: Half extents [m] of the hand body's lowest part in the TCP frame (x, y): it is 0.2 m long
 #: along the closing axis, so it can touch objects beside the grasped one.
 HAND_HALF_FOOTPRINT = (0.02, 0.102)
+#: Finger geometry (URDF "rubber tip" box) in the TCP frame: half extents along x and z, its
+#: thickness along the closing axis.
+PAD_HALF_X = 0.00875  # [m]
+PAD_THICKNESS = 0.0152  # [m]
+#: How far a slid pinch (``plan_top_grasp(slide=±1)``) keeps the pads' edges from the ends
+#: of the faces they pinch [m].
+SLIDE_END_MARGIN = 0.004
 
 
 @dataclass(frozen=True, kw_only=True)
@@ -153,6 +160,7 @@ def plan_top_grasp(
     option: int = 0,
     closing_yaw: float | None = None,
     pinch_height: float = 0.0,
+    slide: float = 0.0,
     config: GraspConfig | None = None,
     limits: PandaLimits = PANDA_LIMITS,
     name: str = "object",
@@ -172,14 +180,19 @@ def plan_top_grasp(
         pinch_height: Where the pads pinch, from 0 (as low as the hand allows) to 1 (as high
             as the pads still hold two thirds of their height on the object): a high pinch
             keeps the fingertips above a lower neighbour.
+        slide: Where along the pinched faces the pads sit, from −1 to 1 of the way to their
+            ends (:data:`SLIDE_END_MARGIN` short of them); 0 centres them. Boxes and lying
+            cylinders only (the others have no faces to slide along): an off-centre pinch
+            keeps a pad clear of a neighbour beside the middle, at the price of a small
+            torque of the weight about the closing axis.
         config: Margins.
         limits: The gripper's opening limit comes from here.
         name: Object name, for messages.
 
     Raises:
         InfeasibleTask: ``too_wide`` when no side fits between the open fingers.
-        ConfigError: If ``option`` names a pinch that does not fit, or ``pinch_height`` is
-            outside [0, 1].
+        ConfigError: If ``option`` names a pinch that does not fit, ``pinch_height`` is
+            outside [0, 1], or ``slide`` outside [−1, 1].
     """
     cfg = config or GraspConfig()
     p = np.asarray(position, dtype=np.float64)
@@ -198,6 +211,8 @@ def plan_top_grasp(
         raise ConfigError(
             "pinch height is a fraction", field="pinch_height", value=pinch_height, allowed="[0, 1]"
         )
+    if not -1.0 <= slide <= 1.0:
+        raise ConfigError("slide is a fraction", field="slide", value=slide, allowed="[-1, 1]")
     if not 0 <= option < len(options):
         raise ConfigError(
             f"{name} has {len(options)} pinch(es) that fit",
@@ -227,6 +242,12 @@ def plan_top_grasp(
     T = np.eye(4)
     T[:3, :3] = R
     T[:3, 3] = (p[0], p[1], z)
+    if slide and not symmetric:
+        # along the TCP's x axis: the pinched faces' horizontal extent across the closing
+        # axis (a box's other side; a lying cylinder's length, size[1])
+        along = size[0] if shape == Shape.BOX and offset != 0.0 else size[1]
+        reach = max(0.5 * along - PAD_HALF_X - SLIDE_END_MARGIN, 0.0)
+        T[:3, 3] += slide * reach * R[:, 0]
     T_pre = T.copy()
     T_pre[2, 3] += cfg.pregrasp_height
     T_lift = T.copy()
@@ -263,12 +284,6 @@ class Neighbour:
     half_extents: tuple[float, float] | None = None
     yaw: float = 0.0
     flat: bool = True
-
-
-#: Finger geometry (URDF "rubber tip" box) in the TCP frame: half extents along x and z, its
-#: thickness along the closing axis.
-PAD_HALF_X = 0.00875  # [m]
-PAD_THICKNESS = 0.0152  # [m]
 
 
 def _corners(centre: FloatArray, axes: FloatArray, half: FloatArray) -> FloatArray:

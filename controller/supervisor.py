@@ -494,11 +494,16 @@ def neighbour_radius(est: Any) -> float:
     return float(est.size[0])
 
 
-def neighbours_of(objects: list[Any], target: Any) -> list[Neighbour]:
-    """The perceived objects other than ``target`` as prisms over their footprints."""
+def neighbours_of(scene: Any, target: Any) -> list[Neighbour]:
+    """Everything a scene found other than ``target``, as prisms over their footprints.
+
+    The objects perceived too poorly to act on (``scene.uncertain``) count too: their class
+    may be in doubt, their place and size are still what the fingers must clear (seen in
+    ``cluttered``: a metal cylinder at confidence 0.63 left out, and a pad landed on it).
+    """
     out = []
-    for other in objects:
-        if other is target or other.track_id == target.track_id:
+    for other in [*scene.objects, *getattr(scene, "uncertain", [])]:
+        if other is target or 0 <= target.track_id == other.track_id:
             continue
         out.append(neighbour_of(other))
     return out
@@ -1044,7 +1049,9 @@ class Supervisor:
         an upright cylinder or a sphere closing axes every 15°, for a lying cylinder the one
         across its axis; each pinching low, halfway up, or high (fingertips above a lower
         neighbour; boxes and upright cylinders only). Among those with the most clearance
-        (all that clear 5 mm count as equal), the first is taken.
+        (all that clear 5 mm count as equal), the first is taken. When every centred pinch
+        of a box or a lying cylinder is blocked, the same pinches slid along the faces (half
+        and all the way to either end) are tried as well.
         """
         T_now = self.arm.mpc.tcp_pose(q_now)
         hand_yaw = closing_yaw_of(T_now.rotation)
@@ -1064,7 +1071,11 @@ class Supervisor:
         # A round side (a sphere, a lying cylinder) slips out of a pinch above its middle.
         round_side = est.shape == Shape.SPHERE or (est.shape == Shape.CYLINDER and est.lying)
         pinches = (0.0,) if round_side else (0.0, 0.5, 1.0)
-        for (option, closing), pinch in itertools.product(candidates, pinches):
+        slides = (0.0,) if symmetric else (0.0, 0.5, -0.5, 1.0, -1.0)
+        tries = itertools.product(slides, candidates, pinches)
+        for slide, (option, closing), pinch in tries:
+            if slide and best is not None and best[0] >= 0.0:
+                break  # a centred pinch clears: sliding is only for blocked ones
             try:
                 grasp = plan_top_grasp(
                     est.shape,
@@ -1076,6 +1087,7 @@ class Supervisor:
                     option=option,
                     closing_yaw=closing,
                     pinch_height=pinch,
+                    slide=slide,
                     config=self.grasp_config,
                     limits=self.limits,
                     name=_label(est),
@@ -1179,7 +1191,7 @@ class Supervisor:
                 self._record(Phase.RECOGNISE, True)
                 self._register_obstacles(getattr(scene, "obstacles", []), "overhead look")
                 self._bin_seen = {}
-                for est in scene.objects:
+                for est in [*scene.objects, *getattr(scene, "uncertain", [])]:
                     held_in = self._bin_of(est)
                     if held_in is not None:
                         self._bin_seen.setdefault(held_in.name, []).append(neighbour_of(est))
@@ -1210,7 +1222,7 @@ class Supervisor:
                     )
                 candidates = []
                 for est in filter(fresh, scene.objects):
-                    self._neighbours = neighbours_of(scene.objects, est)
+                    self._neighbours = neighbours_of(scene, est)
                     problem = self._feasibility(est, q_now)
                     if problem is not None:
                         problems.append((est, *problem))
@@ -1231,7 +1243,7 @@ class Supervisor:
                 # neighbours are sorted.
                 est = min(candidates, key=lambda c: (c[0], c[1]))[2]
                 self._target = est
-                self._neighbours = neighbours_of(scene.objects, est)
+                self._neighbours = neighbours_of(scene, est)
                 handled.append(np.asarray(est.position))
                 released = yield from self._handle(est)
                 if released is not None:
@@ -1345,7 +1357,7 @@ class Supervisor:
                         # up to MOVED_RETRIES extra ones.
                         budget = min(budget + 1, self.config.max_attempts + MOVED_RETRIES)
                         self._event("target_moved", moved=moved, stage="retry")
-                    self._neighbours = neighbours_of(scene.objects, est)
+                    self._neighbours = neighbours_of(scene, est)
                 continue
             self._enter(Phase.TRANSPORT, object=label, bin=bin_spec.name)
             self._target = None  # carried: no longer a target to track on the table

@@ -17,7 +17,10 @@ camera), so each shape's geometry corrects that bias:
   that is 0.3 mm below its apex).
 * **Round shapes.** A sphere's centre comes from a linear least-squares sphere fit,
   :math:`\|p\|^2 = 2 c \cdot p + k` with :math:`r^2 = k + \|c\|^2`; an upright cylinder's from the
-  centroid of its top disc (fully visible from above).
+  smallest circle enclosing its top disc (``cv2.minEnclosingCircle``): a disc with a part
+  hidden — by the open fingers, close over it in the wrist camera — keeps its enclosing circle
+  as long as less than half is hidden, while its centroid moves away from the hidden side
+  (seen: 1.4 cm over a glass cylinder's descent, read as a push every time).
 
 Yaw conventions follow the catalog: a box's ``size[0]`` lies along its yaw; a lying cylinder's
 axis lies along its yaw. Both are reported in [−π/2, π/2) (the shapes are symmetric under a
@@ -74,6 +77,20 @@ def _footprint(xy: FloatArray) -> tuple[float, float, float, float, float]:
     return cx * 1e-3, cy * 1e-3, w * 1e-3, h * 1e-3, _wrap_half_turn(yaw)
 
 
+def _disc_centre(xy: FloatArray) -> tuple[float, float]:
+    """Centre of a disc from its points (N, 2) [m], robust to a hidden part of it.
+
+    The smallest enclosing circle's centre; where that circle is much larger than the points'
+    own spread says (a stray point of the same height far off), the centroid instead.
+    """
+    (cx, cy), r = cv2.minEnclosingCircle((xy * 1e3).astype(np.float32))
+    mean = xy.mean(axis=0)
+    spread = float(np.percentile(np.linalg.norm(xy - mean, axis=1), 99)) * 1e3
+    if r > 1.5 * spread + 1.0:  # [mm]
+        return float(mean[0]), float(mean[1])
+    return cx * 1e-3, cy * 1e-3
+
+
 def _sphere_fit(points: FloatArray) -> tuple[FloatArray, float]:
     A = np.column_stack([2.0 * points, np.ones(len(points))])
     b = np.einsum("ij,ij->i", points, points)
@@ -114,7 +131,7 @@ def estimate_pose(points: npt.ArrayLike, shape: str, pixel_size: float = 0.0) ->
         return PoseEstimate(np.array([cx, cy, 0.5 * h_top]), yaw, size, h_top)
     if shape == "cylinder":
         h_top = float(np.median(top[:, 2]))
-        cx, cy = top[:, 0].mean(), top[:, 1].mean()
+        cx, cy = _disc_centre(top[:, :2])
         radial = np.hypot(p[:, 0] - cx, p[:, 1] - cy)
         radius = float(np.percentile(radial, 99)) + 0.5 * pixel_size
         return PoseEstimate(np.array([cx, cy, 0.5 * h_top]), math.nan, (radius, h_top), h_top)

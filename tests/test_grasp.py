@@ -12,6 +12,8 @@ from hypothesis import strategies as st
 from adaptarm.controller.grasp import (
     HAND_CLEARANCE,
     PAD_HALF_HEIGHT,
+    PAD_HALF_X,
+    SLIDE_END_MARGIN,
     Neighbour,
     finger_clearance,
     footprint_gap,
@@ -107,6 +109,54 @@ def test_a_high_pinch_clears_a_lower_neighbour():
     high = plan_top_grasp(Shape.BOX, tall, p, 0.0, hand_yaw=math.pi / 2, pinch_height=1.0)
     assert finger_clearance(low, [low_box]) < 0.0
     assert finger_clearance(high, [low_box]) >= 0.0
+
+
+@given(
+    shape=st.sampled_from(["box", "lying"]),
+    yaw=st.floats(-math.pi, math.pi),
+    slide=st.floats(-1.0, 1.0),
+    option=st.integers(0, 1),
+)
+@settings(max_examples=60, deadline=None)
+def test_a_slid_pinch_moves_along_the_faces_and_keeps_the_pads_on_them(shape, yaw, slide, option):
+    """The pads slide across the closing axis only, and stay on the pinched faces."""
+    p = np.array([0.45, 0.05, 0.02])
+    if shape == "box":
+        size: tuple[float, ...] = (0.05, 0.06, 0.04)
+        kwargs = {"option": option}
+    else:
+        size, kwargs = (0.02, 0.08), {"lying": True}
+    kind = Shape.BOX if shape == "box" else Shape.CYLINDER
+    centred = plan_top_grasp(kind, size, p, yaw, **kwargs)
+    slid = plan_top_grasp(kind, size, p, yaw, slide=slide, **kwargs)
+    move = slid.T_grasp[:3, 3] - centred.T_grasp[:3, 3]
+    assert abs(move @ slid.closing_axis) < 1e-12 and abs(move[2]) < 1e-12
+    assert np.allclose(slid.T_grasp[:3, :3], centred.T_grasp[:3, :3])
+    # the face's extent across the closing axis: the box's other side, the cylinder's length
+    closing_yaw = math.atan2(slid.closing_axis[1], slid.closing_axis[0])
+    across_x = abs(math.sin(closing_yaw - yaw))  # 1 when the closing axis is the object's y
+    along = (size[0] if across_x > 0.5 else size[1]) if shape == "box" else size[1]
+    reach = 0.5 * along - PAD_HALF_X - SLIDE_END_MARGIN
+    assert np.linalg.norm(move) == pytest.approx(abs(slide) * reach, abs=1e-12)
+    with pytest.raises(ConfigError, match="slide"):
+        plan_top_grasp(kind, size, p, yaw, slide=1.5, **kwargs)
+
+
+def test_a_slid_pinch_clears_a_neighbour_beside_the_middle():
+    """A cylinder beside a lying roller's middle blocks the centred pinch, not a slid one.
+
+    (Lower than the hand's body: ``cluttered``'s 9 cm metal cylinder next to the roller
+    blocks the hand's body for every slide; that roller waits until the cylinder is gone.)
+    """
+    roller = (0.02, 0.08)
+    p = np.array([0.436, 0.058, 0.02])
+    cylinder = Neighbour(position=np.array([0.449, -0.001, 0.025]), radius=0.025, top=0.05)
+    centred = plan_top_grasp(Shape.CYLINDER, roller, p, 0.0, lying=True)
+    assert finger_clearance(centred, [cylinder]) < 0.0
+    slid = plan_top_grasp(Shape.CYLINDER, roller, p, 0.0, lying=True, slide=-1.0)
+    if finger_clearance(slid, [cylinder]) < 0.0:  # −1 is toward +x for this closing axis
+        slid = plan_top_grasp(Shape.CYLINDER, roller, p, 0.0, lying=True, slide=1.0)
+    assert finger_clearance(slid, [cylinder]) >= 0.0
 
 
 def test_hand_clearance_ignores_what_lies_below_the_hand():

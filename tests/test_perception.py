@@ -222,6 +222,30 @@ def test_pose_of_a_synthetic_box_and_sphere() -> None:
         estimate_pose(sphere[:3], "sphere")
 
 
+@pytest.mark.parametrize("hidden", [0.0, 0.3, 0.45])
+def test_an_upright_cylinder_with_part_of_its_top_hidden_keeps_its_centre(hidden: float) -> None:
+    """A top disc cut by a chord (open fingers over it) still gives the true centre.
+
+    ``hidden`` is the share of the diameter cut off on the −y side; the points' centroid
+    moves by several millimetres there, the estimate by well under one.
+    """
+    rng = np.random.default_rng(1)
+    r, centre = 0.022, np.array([0.5, 0.005])
+    a, rho = rng.uniform(0, 2 * math.pi, 6000), r * np.sqrt(rng.uniform(0, 1, 6000))
+    xy = centre + np.column_stack([rho * np.cos(a), rho * np.sin(a)])
+    xy = xy[xy[:, 1] - centre[1] > -r + 2 * r * hidden]
+    side_a = rng.uniform(0, math.pi, 800)  # the side toward +y, seen at an angle
+    side = np.column_stack(
+        [centre + r * np.column_stack([np.cos(side_a), np.sin(side_a)]), rng.uniform(0, 0.1, 800)]
+    )
+    points = np.vstack([np.column_stack([xy, np.full(len(xy), 0.1)]), side])
+    pose = estimate_pose(points, "cylinder")
+    assert np.linalg.norm(pose.position[:2] - centre) < 0.001
+    assert pose.position[2] == pytest.approx(0.05, abs=1e-3)
+    if hidden >= 0.3:  # what the centroid would have said
+        assert np.linalg.norm(xy.mean(axis=0) - centre) > 0.004
+
+
 def test_weights_load_safely_and_answer_deterministically(default_world: World, tmp_path) -> None:
     """The weights load with weights_only=True and two loads answer identically.
 

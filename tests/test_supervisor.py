@@ -358,3 +358,37 @@ def test_a_learned_residual_raises_the_squeeze_only_to_half_the_crush_limit():
     assert sup._with_residual(9.0) == 4.0
     sup._residual = Residual()
     assert sup._with_residual(9.0) == 9.0
+
+
+def test_objects_perceived_too_poorly_to_act_on_are_still_neighbours():
+    """A grasp must clear an uncertain detection too: its class is in doubt, not its place.
+
+    ``cluttered``, seed 1001: a metal cylinder seen at confidence 0.63 was left out of the
+    neighbours of the roller beside it, and a pad landed on it.
+    """
+    from types import SimpleNamespace
+
+    from adaptarm.controller.perceiver import Scene
+    from adaptarm.controller.supervisor import neighbours_of
+    from adaptarm.models.catalog import Shape
+
+    def thing(track_id, position, shape=Shape.CYLINDER, size=(0.025, 0.09)):
+        return SimpleNamespace(
+            track_id=track_id,
+            shape=shape,
+            size=size,
+            lying=False,
+            yaw=0.0,
+            position=np.array(position),
+        )
+
+    roller = thing(0, (0.436, 0.058, 0.02))
+    box = thing(1, (0.40, -0.05, 0.025), Shape.BOX, (0.05, 0.05, 0.05))
+    unsure = thing(-100, (0.449, -0.001, 0.045))
+    scene = Scene(ok=True, objects=[roller, box], uncertain=[unsure])  # type: ignore[list-item]
+    found = neighbours_of(scene, roller)
+    assert len(found) == 2
+    assert any(np.allclose(n.position, unsure.position) and n.top == 0.09 for n in found)
+    # untracked detections (track id < 0) are told apart by identity, not by their ids
+    twin = thing(-100, (0.30, 0.10, 0.045))
+    assert len(neighbours_of(Scene(ok=True, objects=[twin], uncertain=[unsure]), twin)) == 1
