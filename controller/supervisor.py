@@ -509,6 +509,11 @@ def neighbours_of(scene: Any, target: Any) -> list[Neighbour]:
     return out
 
 
+def _other_tracks(scene: Any, target: Any) -> set[int]:
+    """The overhead track ids of the scene's objects other than ``target``."""
+    return {o.track_id for o in scene.objects if o.track_id >= 0 and o.track_id != target.track_id}
+
+
 def neighbour_of(est: Any) -> Neighbour:
     """An estimate's footprint prism: a rectangle for a box or a lying cylinder, else a circle."""
     height = object_height(est.shape, est.size, est.lying)
@@ -534,6 +539,12 @@ def _same_form(a: Any, b: Any) -> bool:
         return False
     pairs = zip(a.size, b.size, strict=True)
     return all(abs(x - y) <= max(0.3 * max(x, y), 0.01) for x, y in pairs)
+
+
+def _similar_footprint(a: Any, b: Any) -> bool:
+    """Whether two estimates' horizontal extents agree (30 % or 1 cm), whatever their shapes."""
+    ea, eb = np.sort(_full_extents(a)[:2]), np.sort(_full_extents(b)[:2])  # yaw aside
+    return bool(np.all(np.abs(ea - eb) <= np.maximum(0.3 * np.maximum(ea, eb), 0.01)))
 
 
 def _full_extents(est: Any) -> FloatArray:
@@ -640,6 +651,8 @@ class Supervisor:
         self._descent_contact: float | None = None
         self._object_left = False  # the rangefinder lost the object in the blind descent
         self._neighbours: list[Neighbour] = []
+        #: Overhead track ids of the other objects when the target was chosen: never the target.
+        self._other_tracks: set[int] = set()
         self._q_lo = np.asarray(self.limits.q_min)
         self._q_hi = np.asarray(self.limits.q_max)
         #: Closest approach of each joint to its position limits over the episode [rad].
@@ -1244,6 +1257,7 @@ class Supervisor:
                 est = min(candidates, key=lambda c: (c[0], c[1]))[2]
                 self._target = est
                 self._neighbours = neighbours_of(scene, est)
+                self._other_tracks = _other_tracks(scene, est)
                 handled.append(np.asarray(est.position))
                 released = yield from self._handle(est)
                 if released is not None:
@@ -1358,6 +1372,7 @@ class Supervisor:
                         budget = min(budget + 1, self.config.max_attempts + MOVED_RETRIES)
                         self._event("target_moved", moved=moved, stage="retry")
                     self._neighbours = neighbours_of(scene, est)
+                    self._other_tracks = _other_tracks(scene, est)
                 continue
             self._enter(Phase.TRANSPORT, object=label, bin=bin_spec.name)
             self._target = None  # carried: no longer a target to track on the table
@@ -1715,7 +1730,10 @@ class Supervisor:
         ``unsure_radius`` of the estimate is the target — by default ``WRIST_MATCH``, where no
         other object's centre can be; farther (an object that left the hand) only where no
         object of ``others`` (the other objects' positions, seen surely) lies within
-        ``WRIST_MATCH`` of it. Only its position is taken, the class stays the tracked one.
+        ``WRIST_MATCH`` of it. Only its position is taken, the class stays the tracked one,
+        and only from a detection of about the target's footprint (:func:`_similar_footprint`):
+        the last sliver of a top the open fingers hide, seen as a small uncertain object,
+        lies off the object's centre (seen: 1.5 cm on a glass cylinder, read as a push).
         """
         seen = self._nearest(scene, est, radius)
         if seen is not None or not scene.ok:
@@ -1725,6 +1743,8 @@ class Supervisor:
         for other in getattr(scene, "uncertain", []):
             reason = getattr(getattr(other, "estimate", other), "reason", "")
             if reason not in ("shape_uncertain", "material_uncertain"):
+                continue
+            if not _similar_footprint(est, other):
                 continue
             xy = np.asarray(other.position)[:2]
             d = float(np.linalg.norm(xy - p))
@@ -1743,7 +1763,10 @@ class Supervisor:
         same form (lying or not) and dimensions within 30 % or 1 cm: in clutter two touching
         objects are sometimes seen as one, and acting on that would aim the hand between them.
         Uncertain objects are not used: one of the same form nearby is as often a neighbour
-        (a box beside a box) as the target seen badly.
+        (a box beside a box) as the target seen badly. Nor are the objects tracked as others
+        when the target was chosen: with the arm over the target the overhead frame may miss
+        it, and the nearest look-alike is then its neighbour (seen: the hand turned to the
+        wood block beside the one it was sent for, and landed a finger on the first).
         """
         if getattr(est, "track_id", -1) >= 0:
             same = [o for o in scene.objects if getattr(o, "track_id", -1) == est.track_id]
@@ -1752,6 +1775,8 @@ class Supervisor:
         best, dist = None, radius
         for other in scene.objects:
             if other.material != est.material or not _same_form(est, other):
+                continue
+            if getattr(other, "track_id", -1) in self._other_tracks:
                 continue
             d = float(np.linalg.norm(np.asarray(other.position)[:2] - np.asarray(est.position)[:2]))
             if d < dist:

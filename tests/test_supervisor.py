@@ -337,6 +337,9 @@ def test_a_class_uncertain_wrist_detection_close_to_the_target_is_the_target():
     np.testing.assert_allclose(found.position[0], 0.51)
     neighbour = (est.position[:2] + np.array([0.065, 0.005]),)
     assert sup._tracked(gone, est, LOST_RADIUS, LOST_RADIUS, neighbour) is None
+    # the last sliver of a top the fingers hide: close, unsure, far too small — not a position
+    sliver = dataclasses.replace(seen(0.012, "shape_uncertain"), size=(0.008, 0.05))
+    assert sup._tracked(Scene(ok=True, uncertain=[sliver]), est, 0.05) is None
 
 
 def test_a_learned_residual_raises_the_squeeze_only_to_half_the_crush_limit():
