@@ -126,6 +126,7 @@ class ArmController:
         self._step = 0
         self._path: JointPath | None = None
         self._path_t0 = 0.0
+        self._t_last = 0.0  # time of the last step [s]
         #: The joint reference (positions, velocities, accelerations) of the last step.
         self.reference: tuple[FloatArray, FloatArray, FloatArray] | None = None
         self._a_prev: FloatArray | None = None
@@ -216,6 +217,14 @@ class ArmController:
         """
         if not (math.isfinite(speed) and 0 < speed <= 1):
             raise ConfigError("speed scale", field="speed", value=speed, allowed="(0, 1]")
+        if self._path is not None and self.reference is not None:
+            # A path left before its end (the object moved during the approach): the MPC's
+            # plan in force is the one from before the path, up to a metre of joint travel
+            # away. Its first tick linearises about that plan and may fail; the stale plan
+            # would then be the reference (seen: 0.67 rad from the arm, τmax reached). Seeded
+            # with where the path's reference is now, its warm start and fallback are here.
+            q_ref, v_ref, _ = self.reference
+            self.mpc.reset(q_ref, v_ref, self._t_last)
         self.target = target
         self.speed = speed
         self._step = 0  # the next step runs an MPC tick: the first corrected command is now
@@ -280,6 +289,7 @@ class ArmController:
                 model = self.inner.inverse_dynamics(q0, v0, a_meas, w0)
                 self.friction.update(np.asarray(tau_measured) - model, v0)
         self._state_prev = (q.copy(), v.copy(), float(width))
+        self._t_last = t
         if self._step % self.steps_per_tick == 0 and self.target is not None:
             if self.holding and isinstance(getattr(self.target, "t0", None), float):
                 # Re-plan after a hold: a moving target (a straight line in time) is paused

@@ -440,3 +440,45 @@ def test_limit_brake_stops_a_pushed_joint_inside_its_limit(joint, torque):
     assert arm.counters.limit_braked > 0
     unbraked, _, _ = _pushed_into_the_limit(joint, torque, brake=False)
     assert unbraked > limit - 0.005, "the push must be one the controller alone does not stop"
+
+
+def test_leaving_a_path_midway_keeps_the_reference_on_the_arm():
+    """A TCP target set halfway along a joint path takes over from where the path is.
+
+    The MPC's plan from before the path is far from the arm then (the approach to an object
+    that moved), and the first tick, linearised about that plan, may fail (seen in
+    ``cluttered``: the stale plan became the reference, 0.67 rad from the arm). Here that
+    first solve is made to fail: the reference must stay on the arm, the torque below τmax.
+    """
+    from adaptarm.controller.trajectory import JointPath
+
+    world = World(load_scenario("default"), seed=0)
+    arm = ArmController(world.timestep)
+    s = world.sensors()
+    arm.reset(world.time, s.q, s.v)
+    q1 = np.array(Q_READY) + np.array([0.9, 0.3, -0.4, 0.5, 0.3, -0.4, 0.6])
+    path = JointPath(np.vstack([s.q, q1]), speed=0.5)
+    arm.follow(path, world.time)
+    T = arm.mpc.tcp_pose(q1)
+    worst = 0.0
+    for k in range(int((0.5 * path.duration + 0.6) / world.timestep)):
+        s = world.sensors()
+        if k == int(0.5 * path.duration / world.timestep):
+            arm.set_target(PoseTarget(position=T.translation.copy(), rotation=T.rotation.copy()))
+            solve, failed = arm.mpc._solve_qp, [False]
+
+            def fail_once(solve=solve, failed=failed):
+                w, stats = solve()
+                if not failed[0]:
+                    failed[0] = True
+                    return w, {**stats, "success": False, "return_status": -1}
+                return w, stats
+
+            arm.mpc._solve_qp = fail_once  # type: ignore[method-assign]
+        tau = arm.step(world.time, s.q, s.v, s.gripper_width, tau_measured=s.tau)
+        worst = max(worst, float(np.max(np.abs(arm.reference[0] - s.q))))
+        world.step(tau)
+    world.close()
+    assert arm.counters.statuses["shifted"] == 1
+    assert worst < 0.02, f"reference {worst:.3f} rad from the arm"
+    assert arm.counters.saturated == 0
