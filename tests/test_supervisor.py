@@ -395,3 +395,39 @@ def test_objects_perceived_too_poorly_to_act_on_are_still_neighbours():
     # untracked detections (track id < 0) are told apart by identity, not by their ids
     twin = thing(-100, (0.30, 0.10, 0.045))
     assert len(neighbours_of(Scene(ok=True, objects=[twin], uncertain=[unsure]), twin)) == 1
+
+
+def test_a_neighbour_tracked_when_the_target_was_chosen_is_never_the_target():
+    """With the target missing from a frame, the look-alike beside it is not taken for it.
+
+    ``cluttered``, seed 1000: the arm hid the first wood block from the overhead camera, the
+    second (1 cm lower, 5 cm away) was "the target moved", and a finger landed on the first.
+    """
+    import dataclasses
+
+    from adaptarm.controller.perceiver import Percept, Scene
+    from adaptarm.controller.supervisor import _other_tracks
+    from adaptarm.models.catalog import Shape
+
+    scenario = load_scenario(Path(__file__).parent / "scenarios" / "tiny.toml")
+    sup = Supervisor(scenario, perception=None)  # type: ignore[arg-type]
+    a = Percept(
+        track_id=3,
+        shape=Shape.BOX,
+        material="wood",
+        lying=False,
+        position=np.array([0.40, -0.05, 0.025]),
+        yaw=0.0,
+        size=(0.05, 0.05, 0.05),
+        confidence=0.95,
+        estimate=None,
+    )
+    b = dataclasses.replace(a, track_id=4, position=np.array([0.45, -0.05, 0.02]))
+    b = dataclasses.replace(b, size=(0.05, 0.05, 0.04))
+    sup._other_tracks = _other_tracks(Scene(ok=True, objects=[a, b]), a)
+    assert sup._other_tracks == {4}
+    assert sup._nearest(Scene(ok=True, objects=[b]), a, 0.15) is None
+    # the target itself, or a new track (it was lost and found again), still is
+    assert sup._nearest(Scene(ok=True, objects=[a, b]), a, 0.15) is a
+    moved = dataclasses.replace(b, track_id=9)
+    assert sup._nearest(Scene(ok=True, objects=[moved]), a, 0.15) is moved
