@@ -283,6 +283,27 @@ def test_an_object_pushed_away_under_the_hand_is_missed_by_the_rangefinder_and_f
     assert result.safety_violations == 0
 
 
+def _tiny_supervisor_and_block(position):
+    """A supervisor of ``tiny`` (no perception) and a tracked 5 cm wood block's estimate."""
+    from adaptarm.controller.perceiver import Percept
+    from adaptarm.models.catalog import Shape
+
+    scenario = load_scenario(Path(__file__).parent / "scenarios" / "tiny.toml")
+    sup = Supervisor(scenario, perception=None)  # type: ignore[arg-type]
+    est = Percept(
+        track_id=3,
+        shape=Shape.BOX,
+        material="wood",
+        lying=False,
+        position=np.array(position),
+        yaw=0.0,
+        size=(0.05, 0.05, 0.05),
+        confidence=0.9,
+        estimate=None,
+    )
+    return sup, est
+
+
 def test_a_class_uncertain_wrist_detection_close_to_the_target_is_the_target():
     """A shape-uncertain wrist detection within 2 cm gives its position; the class stays.
 
@@ -293,23 +314,11 @@ def test_a_class_uncertain_wrist_detection_close_to_the_target_is_the_target():
 
     import numpy as np
 
-    from adaptarm.controller.perceiver import Percept, Scene
+    from adaptarm.controller.perceiver import Scene
     from adaptarm.controller.supervisor import LOST_RADIUS, WRIST_MATCH
     from adaptarm.models.catalog import Shape
 
-    scenario = load_scenario(Path(__file__).parent / "scenarios" / "tiny.toml")
-    sup = Supervisor(scenario, perception=None)  # type: ignore[arg-type]
-    est = Percept(
-        track_id=3,
-        shape=Shape.BOX,
-        material="wood",
-        lying=False,
-        position=np.array([0.45, -0.10, 0.025]),
-        yaw=0.0,
-        size=(0.05, 0.05, 0.05),
-        confidence=0.9,
-        estimate=None,
-    )
+    sup, est = _tiny_supervisor_and_block((0.45, -0.10, 0.025))
 
     def seen(offset, reason):
         inner = type("Est", (), {"reason": reason})()
@@ -405,23 +414,10 @@ def test_a_neighbour_tracked_when_the_target_was_chosen_is_never_the_target():
     """
     import dataclasses
 
-    from adaptarm.controller.perceiver import Percept, Scene
+    from adaptarm.controller.perceiver import Scene
     from adaptarm.controller.supervisor import _other_tracks
-    from adaptarm.models.catalog import Shape
 
-    scenario = load_scenario(Path(__file__).parent / "scenarios" / "tiny.toml")
-    sup = Supervisor(scenario, perception=None)  # type: ignore[arg-type]
-    a = Percept(
-        track_id=3,
-        shape=Shape.BOX,
-        material="wood",
-        lying=False,
-        position=np.array([0.40, -0.05, 0.025]),
-        yaw=0.0,
-        size=(0.05, 0.05, 0.05),
-        confidence=0.95,
-        estimate=None,
-    )
+    sup, a = _tiny_supervisor_and_block((0.40, -0.05, 0.025))
     b = dataclasses.replace(a, track_id=4, position=np.array([0.45, -0.05, 0.02]))
     b = dataclasses.replace(b, size=(0.05, 0.05, 0.04))
     sup._other_tracks = _other_tracks(Scene(ok=True, objects=[a, b]), a)
