@@ -145,6 +145,7 @@ class ArmController:
         self._stop_hi = lim.q_max - BRAKE_STOP_INSET
         self._brake_c = BRAKE_DAMPING * self.inner.config.kd
         self._brake_k = BRAKE_STIFFNESS * self.inner.config.kp
+        self._half_inv_a_min = 0.5 / float(np.min(lim.a_max))
         self._payloads = (Payload(self.inner.model), Payload(self.mpc.model))
 
     @property
@@ -354,6 +355,15 @@ class ArmController:
         """
         up = self._stop_hi - q  # distance to the upper stop point, ≥ 0 inside
         down = q - self._stop_lo
+        # The common case, far from every limit for the fastest joint at the lowest q̈max:
+        # nothing below can act (each joint's allowed speed exceeds its speed), and the
+        # element-wise test costs ≈ 10 µs a physics step that this one saves.
+        speed = float(np.abs(v).max())
+        if min(float(up.min()), float(down.min())) > speed * (
+            speed * self._half_inv_a_min + BRAKE_LEAD
+        ):
+            self.limit_braking = False
+            return tau
         a = self.limits.a_max
         v_up = np.sqrt(2.0 * a * np.maximum(up - BRAKE_LEAD * np.maximum(v, 0.0), 0.0))
         v_down = np.sqrt(2.0 * a * np.maximum(down + BRAKE_LEAD * np.minimum(v, 0.0), 0.0))
