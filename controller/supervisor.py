@@ -502,11 +502,16 @@ def neighbours_of(scene: Any, target: Any) -> list[Neighbour]:
     ``cluttered``: a metal cylinder at confidence 0.63 left out, and a pad landed on it).
     """
     out = []
-    for other in [*scene.objects, *getattr(scene, "uncertain", [])]:
+    for other in everything_found(scene):
         if other is target or 0 <= target.track_id == other.track_id:
             continue
         out.append(neighbour_of(other))
     return out
+
+
+def everything_found(scene: Any) -> list[Any]:
+    """A scene's objects and its uncertain detections (a perceiver may have none of those)."""
+    return [*scene.objects, *getattr(scene, "uncertain", [])]
 
 
 def _other_tracks(scene: Any, target: Any) -> set[int]:
@@ -1055,6 +1060,12 @@ class Supervisor:
             return f"{_label(est)}: {dist:.2f} m from the shoulder, not reachable ({err})"
         return None
 
+    def _aim_at(self, scene: Any, est: Any) -> None:
+        """Make ``est`` the target, seen in ``scene`` (an overhead look) with its neighbours."""
+        self._target = est
+        self._neighbours = neighbours_of(scene, est)
+        self._other_tracks = _other_tracks(scene, est)
+
     def _plan_grasp(self, est: Any, q_now: FloatArray, alternative: bool = False) -> Grasp:
         """The grasp whose open fingers clear the other perceived objects best.
 
@@ -1204,7 +1215,7 @@ class Supervisor:
                 self._record(Phase.RECOGNISE, True)
                 self._register_obstacles(getattr(scene, "obstacles", []), "overhead look")
                 self._bin_seen = {}
-                for est in [*scene.objects, *getattr(scene, "uncertain", [])]:
+                for est in everything_found(scene):
                     held_in = self._bin_of(est)
                     if held_in is not None:
                         self._bin_seen.setdefault(held_in.name, []).append(neighbour_of(est))
@@ -1255,9 +1266,7 @@ class Supervisor:
                 # blocked ones, least blocked first: a blocked one may be free once its
                 # neighbours are sorted.
                 est = min(candidates, key=lambda c: (c[0], c[1]))[2]
-                self._target = est
-                self._neighbours = neighbours_of(scene, est)
-                self._other_tracks = _other_tracks(scene, est)
+                self._aim_at(scene, est)
                 handled.append(np.asarray(est.position))
                 released = yield from self._handle(est)
                 if released is not None:
@@ -1364,15 +1373,13 @@ class Supervisor:
                     shift = np.asarray(seen.position)[:2] - np.asarray(est.position)[:2]
                     moved = float(np.linalg.norm(shift))
                     est = seen
-                    self._target = est
+                    self._aim_at(scene, est)
                     if moved > 2.0 * self.config.moved_threshold:
                         # It was somewhere else than the attempt aimed (pushed while the
                         # fingers hid it): that attempt does not count against the object,
                         # up to MOVED_RETRIES extra ones.
                         budget = min(budget + 1, self.config.max_attempts + MOVED_RETRIES)
                         self._event("target_moved", moved=moved, stage="retry")
-                    self._neighbours = neighbours_of(scene, est)
-                    self._other_tracks = _other_tracks(scene, est)
                 continue
             self._enter(Phase.TRANSPORT, object=label, bin=bin_spec.name)
             self._target = None  # carried: no longer a target to track on the table
