@@ -43,3 +43,30 @@ def test_autonomy_benchmark_resumes_where_it_stopped(tmp_path, capsys):
     records = read_events(tmp_path / "tiny" / "episodes.jsonl")
     assert [r["record"]["episode"] for r in records] == [0, 1]
     assert "tiny" in capsys.readouterr().out
+
+
+def test_wall_time_breakdown_times_each_stage_and_leaves_nothing_wrapped(tmp_path, capsys):
+    """``benchmarks/breakdown.py``: every stage of a camera episode is timed, then unwrapped.
+
+    One ``tiny`` episode (cameras on): frames were rendered and perceived, the arm controller
+    ran once per physics step, the top-level stages add up to no more than the episode's wall
+    time, and afterwards every wrapped method is the original again.
+    """
+    from pathlib import Path
+
+    from adaptarm.benchmarks.breakdown import STAGES, main
+
+    originals = {(cls, name): cls.__dict__[name] for _, cls, name, _ in STAGES}
+    tiny = Path(__file__).parent / "scenarios" / "tiny.toml"
+    report = main(["--scenario", str(tiny), "--seed", "3", "--out", str(tmp_path)])
+    stages = report["stages"]
+    assert report["delivered_rate"] == 1.0
+    assert stages["camera frames (render)"]["calls"] > 0
+    assert stages["perception"]["calls"] > 0
+    assert stages["  MPC solve"]["calls"] < stages["arm controller step"]["calls"]
+    steps = report["sim_time_s"] / 0.001
+    assert stages["arm controller step"]["calls"] == pytest.approx(steps, rel=0.02)
+    assert stages["physics (World.step)"]["calls"] >= stages["arm controller step"]["calls"]
+    assert 0.0 <= stages["other"]["share"] < 1.0
+    assert {(cls, name): cls.__dict__[name] for _, cls, name, _ in STAGES} == originals
+    assert "Wall time of one" in capsys.readouterr().out
