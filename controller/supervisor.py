@@ -281,6 +281,10 @@ class SupervisorConfig:
         watch_delay: Processing time of one look, spent in simulated time before its result
             acts [s].
         watch_width: Image width of the obstacle watch [px] (height: ¾ of it).
+        confirm_width: Image width [px] (height: ¾ of it) of the one more overhead look taken
+            before objects are reported (uncertain, too wide, ...), when it is wider than
+            ``camera_width``: a frame that sees a metal cylinder at 320 × 240 with material
+            confidence 0.57–0.77 sees it at 0.86–0.98 at 640 × 480.
     """
 
     decision_period: float = 0.04  # [s]
@@ -315,6 +319,7 @@ class SupervisorConfig:
     watch_period: float = 0.08  # [s]
     watch_delay: float = 0.01  # [s]
     watch_width: int = 160  # [px]
+    confirm_width: int = 640  # [px]
 
     def __post_init__(self) -> None:
         as_bool(self.adapt_grip, field="adapt_grip")
@@ -322,6 +327,7 @@ class SupervisorConfig:
         as_bool(self.adapt_friction, field="adapt_friction")
         as_bool(self.watch_obstacles, field="watch_obstacles")
         as_int(self.watch_width, field="watch_width", lo=64, hi=1920)
+        as_int(self.confirm_width, field="confirm_width", lo=64, hi=1920)
         positive = (
             "decision_period",
             "perception_period",
@@ -989,11 +995,19 @@ class Supervisor:
             peak = max(peak, float(np.linalg.norm(J[:3, :7] @ ref.v)))
         return peak
 
-    def _perceive(self, camera: str = C.OVERHEAD_CAMERA) -> Step[tuple[Frame, Any]]:
-        """Take a frame, spend the perception latency in simulated time, return the estimate."""
+    def _perceive(
+        self, camera: str = C.OVERHEAD_CAMERA, width: int | None = None
+    ) -> Step[tuple[Frame, Any]]:
+        """Take a frame, spend the perception latency in simulated time, return the estimate.
+
+        The frame is ``camera_width`` × ``camera_height``, or ``width`` × ¾ ``width`` [px].
+        """
         io = self._io
         assert io is not None
-        frame = io.render(camera, self.config.camera_width, self.config.camera_height)
+        if width is None:
+            frame = io.render(camera, self.config.camera_width, self.config.camera_height)
+        else:
+            frame = io.render(camera, width, (3 * width) // 4)
         s = io.sensors()
         result = self.perception.perceive(frame, s.q, s.gripper_width)
         yield from self._advance(self.config.perception_delay)
@@ -1202,7 +1216,11 @@ class Supervisor:
                 yield from self._joint_move(Q_VIEW)
                 if pending is not None:
                     yield from self._advance(self.config.view_settle)
-                frame, scene = yield from self._perceive()
+                # The look before the reports are final is taken at the full resolution.
+                wide = last_look and self.config.confirm_width > self.config.camera_width
+                frame, scene = yield from self._perceive(
+                    width=self.config.confirm_width if wide else None
+                )
                 if pending is not None:
                     yield from self._verify(frame, *pending)
                     pending = None

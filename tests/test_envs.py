@@ -284,3 +284,34 @@ def test_world_episodes_keep_the_disturbance_and_the_memory_until_it_changes():
         np.testing.assert_allclose(obs[-8:-6], [scales[0] - 1.0, -0.5], rtol=1e-6)
     finally:
         e.close()
+
+
+def test_an_uncertain_low_resolution_look_is_confirmed_at_full_resolution():
+    """The look before a report is taken at 640 × 480 when the camera runs at less.
+
+    At the environment's 320 × 240 the overhead camera sees this upright metal cylinder
+    (seed 131) with material confidence 0.63: uncertain. With the confirming look at the
+    camera's own size it is reported ``not_perceivable`` and never attempted; with the default
+    640 × 480 look (confidence 0.95) it is sorted into its bin.
+    """
+    outcomes = {}
+    for confirm in (320, 640):
+        env = ResidualEnv(
+            EnvConfig(objects=("wood_block", "metal_cylinder", "plastic_box"), episode_time=20.0)
+        )
+        env.supervisor.config = dataclasses.replace(env.supervisor.config, confirm_width=confirm)
+        try:
+            env.reset(seed=131, options={"disturbance": "nominal", "objects": ("metal_cylinder",)})
+            zero = np.zeros(env.action_space.shape, dtype=np.float32)
+            while True:
+                *_, terminated, truncated, info = env.step(zero)
+                if terminated or truncated:
+                    break
+            outcomes[confirm] = (env.outcome, bool(info["is_success"]))
+        finally:
+            env.close()
+    low, low_success = outcomes[320]
+    assert [r.code for r in low.reports] == ["not_perceivable"]
+    assert not low_success and not low.delivered and not low.failed
+    full, full_success = outcomes[640]
+    assert full_success and not full.reports and len(full.delivered) == 1
