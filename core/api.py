@@ -602,7 +602,8 @@ class Session:
             self.watchdog.counters.safe_stops += 1
             self._log(
                 {
-                    "t": world.time,
+                    # the diverged step's time: MuJoCo's reset restarted the world's clock
+                    "t": err.time if math.isfinite(err.time) else world.time,
                     "episode": k,
                     "event": "safe_stop",
                     "code": safe_stop,

@@ -360,9 +360,10 @@ class World:
             self.data.ctrl[self._grip_act] = self._hand.update(
                 self._grip_cmd, width, rate, self.timestep
             )
+            t_next = self.data.time + self.timestep
             mujoco.mj_step(self.model, self.data)
             self.counters.steps += 1
-            self._check_divergence()
+            self._check_divergence(t_next)
             self._update_contacts()
 
     def _width(self) -> float:
@@ -456,9 +457,13 @@ class World:
             )
             self.data.xfrc_applied[body, :2] = force
 
-    def _check_divergence(self) -> None:
-        # MuJoCo's own checks flag NaN as well as huge values in qpos, qvel and qacc (and then
-        # reset the state), so the counters are the complete test.
+    def _check_divergence(self, t: float) -> None:
+        """Raise if MuJoCo flagged a diverged state in the step that should have reached ``t``.
+
+        MuJoCo's own checks flag NaN as well as huge values in qpos, qvel and qacc (and then
+        reset the state, its clock included), so the counters are the complete test, and the
+        time of the divergence is the one the step was going to reach, not ``data.time``.
+        """
         number = self.data.warning.number
         total = int(
             number[_DIVERGENCE_IDS[0]] + number[_DIVERGENCE_IDS[1]] + number[_DIVERGENCE_IDS[2]]
@@ -474,9 +479,9 @@ class World:
             self._warning_total = total
             reason = bad[0].removeprefix("mjWARN_").lower() if bad else "nonfinite_state"
             raise SimulationError(
-                f"physics diverged at t = {self.time:.3f} s ({reason}); MuJoCo would have reset "
+                f"physics diverged at t = {t:.3f} s ({reason}); MuJoCo would have reset "
                 "the state silently, so the episode stops here",
-                time=self.time,
+                time=t,
                 reason=reason,
             )
 

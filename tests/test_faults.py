@@ -107,6 +107,18 @@ def test_fault_outcome(episode, name, codes):
         assert stops[0]["code"].startswith("W_")
 
 
+def test_divergence_stop_is_logged_at_the_time_it_happened(episode):
+    """A diverged simulation's safe stop carries the time of the divergence (the fault at 3.0 s).
+
+    Not the clock of the state MuJoCo reset, which restarts at zero (it read 0.001 s).
+    """
+    _, events, _ = episode("sim_divergence")
+    (stop,) = [e for e in events if e["event"] == "safe_stop"]
+    assert stop["code"].startswith("W_SIM_BAD")
+    assert stop["t"] == pytest.approx(3.0, abs=0.005)
+    assert f"at t = {stop['t']:.3f} s" in stop["reason"]
+
+
 def test_injected_ik_failure_is_a_safe_stop_not_out_of_reach(episode):
     """An IK solver that keeps failing stops the episode safely (``W_IK_FAILED``).
 

@@ -206,13 +206,19 @@ def test_over_limit_torque_is_clipped_and_counted(default_world):
 
 
 def test_divergence_raises_instead_of_silent_reset(default_world):
-    """A state MuJoCo flags (BADQVEL) stops the episode with a typed error."""
+    """A state MuJoCo flags (BADQVEL) stops the episode with a typed error.
+
+    The error carries the time the diverging step was to reach, not the clock of the state
+    MuJoCo reset (which restarts at zero).
+    """
     world = default_world
     world.reset(seed=0)
+    world.step(np.zeros(7), n=250)
     world.data.qvel[0] = 1e12
-    with pytest.raises(SimulationError, match="diverged") as info:
+    with pytest.raises(SimulationError, match=r"diverged at t = 0\.251 s") as info:
         world.step(np.zeros(7))
     assert info.value.reason in {"badqvel", "badqacc", "badqpos"}
+    assert info.value.time == pytest.approx(0.251)
 
 
 def test_sensor_noise_matches_the_scenario():
