@@ -333,8 +333,10 @@ def curves(run_dir: Path, out: Path) -> dict[str, Any]:
         ("train/actor_loss", "actor loss"),
         ("train/critic_loss", "critic loss"),
         ("train/ent_coef", "entropy coefficient"),
+        ("train/q_value", "Q-value of the policy's actions"),
+        ("episode/delivered", "objects delivered per episode"),
     ]
-    fig, axes = plt.subplots(2, 3, figsize=(13, 7))
+    fig, axes = plt.subplots(2, 4, figsize=(17, 7))
     for ax, (tag, title) in zip(axes.flat, wanted, strict=True):
         data = np.asarray(series.get(tag, []))
         if len(data):

@@ -220,7 +220,12 @@ def _reward_terms_callback() -> Any:
     from stable_baselines3.common.callbacks import BaseCallback
 
     class RewardTerms(BaseCallback):
-        """Log each reward term's per-episode sum as ``reward/<term>``."""
+        """Log each reward term's per-episode sum as ``reward/<term>``, and the Q-values.
+
+        SB3's SAC and DDPG log their losses but not the critic's values: at every episode's
+        end, ``train/q_value`` is the mean over 256 stored transitions of the critic's value
+        of the policy's own (deterministic) action there — the smallest of the twin critics'.
+        """
 
         def __init__(self) -> None:
             super().__init__()
@@ -236,7 +241,24 @@ def _reward_terms_callback() -> Any:
                     if "delivered" in info:
                         self.logger.record_mean("episode/delivered", float(info["delivered"]))
                     self._sums = {}
+                    q = self._q_value()
+                    if q is not None:
+                        self.logger.record_mean("train/q_value", q)
             return True
+
+        def _q_value(self) -> float | None:
+            import torch as th
+
+            model = self.model
+            buffer = getattr(model, "replay_buffer", None)
+            critic = getattr(model, "critic", None)
+            if buffer is None or critic is None or buffer.size() < 2:
+                return None
+            batch = buffer.sample(min(256, buffer.size()), env=model._vec_normalize_env)
+            with th.no_grad():
+                actions = model.policy._predict(batch.observations, deterministic=True)
+                values = th.cat(critic(batch.observations, actions), dim=1)
+            return float(values.min(dim=1).values.mean())
 
     return RewardTerms()
 

@@ -202,7 +202,20 @@ def test_training_writes_checkpoints_logs_and_policy(smoke_run):
     ckpt = out / "checkpoints"
     assert (ckpt / "residual_400_steps.zip").is_file()
     assert (ckpt / "residual_replay_buffer_400_steps.pkl").is_file()
-    assert list((out / "tb").rglob("events.out.tfevents.*"))
+    logs = list((out / "tb").rglob("events.out.tfevents.*"))
+    assert logs
+    from tensorboard.backend.event_processing.event_accumulator import EventAccumulator
+
+    tags: set[str] = set()
+    q_values: list[float] = []
+    for f in logs:
+        ea = EventAccumulator(str(f))
+        ea.Reload()
+        tags |= set(ea.Tags()["scalars"])
+        if "train/q_value" in ea.Tags()["scalars"]:
+            q_values += [e.value for e in ea.Scalars("train/q_value")]
+    assert {"train/actor_loss", "train/critic_loss", "train/ent_coef"} <= tags
+    assert q_values and all(np.isfinite(q_values))  # the critic's values are logged too
     assert (out / "eval" / "evaluations.npz").is_file()
     assert (out / "config.toml").is_file()
     load_policy(out / "policy.pt")
