@@ -247,6 +247,7 @@ def _reward_terms_callback() -> Any:
             return True
 
         def _q_value(self) -> float | None:
+            import numpy as np
             import torch as th
 
             model = self.model
@@ -254,7 +255,14 @@ def _reward_terms_callback() -> Any:
             critic = getattr(model, "critic", None)
             if buffer is None or critic is None or buffer.size() < 2:
                 return None
-            batch = buffer.sample(min(256, buffer.size()), env=model._vec_normalize_env)
+            # SB3's buffers sample with NumPy's global generator, the one that draws the
+            # training batches: its state is put back, so logging never changes what a
+            # seeded run learns.
+            state = np.random.get_state()  # noqa: NPY002 (SB3's own generator)
+            try:
+                batch = buffer.sample(min(256, buffer.size()), env=model._vec_normalize_env)
+            finally:
+                np.random.set_state(state)  # noqa: NPY002
             with th.no_grad():
                 actions = model.policy._predict(batch.observations, deterministic=True)
                 values = th.cat(critic(batch.observations, actions), dim=1)

@@ -221,6 +221,25 @@ def test_training_writes_checkpoints_logs_and_policy(smoke_run):
     load_policy(out / "policy.pt")
 
 
+def test_q_value_logging_leaves_the_training_generator_alone(smoke_run):
+    """The Q-value probe samples the replay buffer but puts NumPy's global state back.
+
+    SB3 draws its training batches from that generator, so a probe that advanced it would
+    change what a seeded run learns.
+    """
+    from adaptarm.policies.train import _reward_terms_callback
+
+    _, _, model = smoke_run
+    callback = _reward_terms_callback()
+    callback.init_callback(model)
+    _, keys, pos, *_ = np.random.get_state()  # noqa: NPY002 (the generator SB3 samples with)
+    q = callback._q_value()
+    assert q is not None and np.isfinite(q)
+    _, keys_after, pos_after, *_ = np.random.get_state()  # noqa: NPY002
+    np.testing.assert_array_equal(keys_after, keys)
+    assert pos_after == pos
+
+
 def test_resume_continues_without_losing_steps(smoke_run):
     """--resume goes from 400 to 500 steps with the replay buffer of all 500 transitions."""
     out, _, model = smoke_run
