@@ -42,8 +42,9 @@ from adaptarm.sim.world import World
 STAGES: tuple[tuple[str, type, str, str | None], ...] = (
     ("camera frames (render)", World, "render", None),
     ("perception", Perception, "perceive", None),
-    ("  detection", Detector, "detect", "perception"),
-    ("  classifier", Classifier, "predict", "perception"),
+    # the placement check runs the detector and the classifier too (on the bins' images)
+    ("  detection", Detector, "detect", "perception, placement check"),
+    ("  classifier", Classifier, "predict", "perception, placement check"),
     ("placement check", PlacementVerifier, "verify", None),
     ("obstacle watch", ObstacleWatch, "look", None),
     ("arm controller step", ArmController, "step", None),
