@@ -222,14 +222,18 @@ def _reward_terms_callback() -> Any:
     class RewardTerms(BaseCallback):
         """Log each reward term's per-episode sum as ``reward/<term>``, and the Q-values.
 
-        SB3's SAC and DDPG log their losses but not the critic's values: at every episode's
-        end, ``train/q_value`` is the mean over 256 stored transitions of the critic's value
-        of the policy's own (deterministic) action there — the smallest of the twin critics'.
+        SB3's SAC and DDPG log their losses but not the critic's values: after every
+        episode's end, ``train/q_value`` is the mean over 256 stored transitions of the
+        critic's value of the policy's own (deterministic) action there — the smallest of the
+        twin critics'. It is taken when the rollout ends, once the episode's last transition
+        is in the buffer (SB3 calls ``_on_step`` before it stores the step, and a HER buffer
+        cannot sample before one episode is complete).
         """
 
         def __init__(self) -> None:
             super().__init__()
             self._sums: dict[str, float] = {}
+            self._episode_ended = False
 
         def _on_step(self) -> bool:
             for info, done in zip(self.locals["infos"], self.locals["dones"], strict=True):
@@ -241,10 +245,16 @@ def _reward_terms_callback() -> Any:
                     if "delivered" in info:
                         self.logger.record_mean("episode/delivered", float(info["delivered"]))
                     self._sums = {}
-                    q = self._q_value()
-                    if q is not None:
-                        self.logger.record_mean("train/q_value", q)
+                    self._episode_ended = True
             return True
+
+        def _on_rollout_end(self) -> None:
+            if not self._episode_ended:
+                return
+            self._episode_ended = False
+            q = self._q_value()
+            if q is not None:
+                self.logger.record_mean("train/q_value", q)
 
         def _q_value(self) -> float | None:
             import numpy as np
