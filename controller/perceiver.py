@@ -3,12 +3,18 @@
 :class:`VisionPerceiver` joins :class:`~adaptarm.perception.pipeline.Perception` (detection,
 classification, pose), the :class:`~adaptarm.perception.tracking.Tracker` (identities across
 frames) and the :class:`~adaptarm.perception.verify.PlacementVerifier` (the phase-4 check) into
-the three calls the supervisor makes: ``perceive``, ``verify`` and ``reset``. "Cannot perceive"
-becomes a result with ``ok = False`` and the reason, never a guess.
+the calls the supervisor makes: ``perceive``, ``verify``, ``reset`` and ``calibrate``. "Cannot
+perceive" becomes a result with ``ok = False`` and the reason, never a guess.
+
+``calibrate`` runs the extrinsic self-check (:func:`~adaptarm.perception.calibration.
+check_camera`) on a frame: a trusted offset of that camera's believed position is subtracted
+from every later frame's camera model until the next check or ``reset`` (a new episode checks
+again).
 """
 
 from __future__ import annotations
 
+import dataclasses
 import math
 from dataclasses import dataclass, field
 from typing import Any
@@ -17,6 +23,7 @@ import numpy as np
 import numpy.typing as npt
 
 from adaptarm.models.catalog import Shape
+from adaptarm.perception.calibration import CalibrationConfig, CameraCheck, check_camera, shifted
 from adaptarm.perception.obstacles import PerceivedObstacle
 from adaptarm.perception.pipeline import CannotPerceive, ObjectEstimate, Perception
 from adaptarm.perception.tracking import Tracker
@@ -83,15 +90,43 @@ class VisionPerceiver:
         perception: A ready pipeline (default: the shipped classifier weights).
     """
 
-    def __init__(self, scenario: Scenario, perception: Perception | None = None) -> None:
+    def __init__(
+        self,
+        scenario: Scenario,
+        perception: Perception | None = None,
+        calibration: CalibrationConfig | None = None,
+    ) -> None:
         self.perception = perception or Perception.from_scenario(scenario)
         self.verifier = PlacementVerifier(self.perception)
         self.tracker = Tracker()
+        self.calibration = calibration or CalibrationConfig()
+        #: Per camera, the correction [m] subtracted from its believed position.
+        self.corrections: dict[str, FloatArray] = {}
         self._width = 0.08
 
     def reset(self) -> None:
-        """Forget every track (a new episode)."""
+        """Forget every track and camera correction (a new episode)."""
         self.tracker = Tracker()
+        self.corrections = {}
+
+    def calibrate(self, frame: Frame) -> CameraCheck:
+        """Check ``frame``'s camera against the cell's bins; keep the correction if trusted.
+
+        An untrusted check drops that camera's correction: its frames are then used as the
+        robot believes them.
+        """
+        check = check_camera(frame, self.perception.cell, self.calibration)
+        if check.trusted and np.any(check.correction):
+            self.corrections[frame.camera.name] = check.correction
+        else:
+            self.corrections.pop(frame.camera.name, None)
+        return check
+
+    def _corrected(self, frame: Frame) -> Frame:
+        correction = self.corrections.get(frame.camera.name)
+        if correction is None:
+            return frame
+        return dataclasses.replace(frame, camera=shifted(frame.camera, correction))
 
     def _percept(self, track_id: int, est: ObjectEstimate) -> Percept:
         yaw = float(est.yaw) if math.isfinite(est.yaw) else 0.0
@@ -109,6 +144,7 @@ class VisionPerceiver:
 
     def perceive(self, frame: Frame, q: FloatArray, gripper_width: float = 0.08) -> Scene:
         """Detect, classify, locate and track the objects in one frame."""
+        frame = self._corrected(frame)
         try:
             observation = self.perception.perceive(frame, q, gripper_width)
         except CannotPerceive as err:
@@ -132,6 +168,7 @@ class VisionPerceiver:
     def verify(self, frame: Frame, estimate: Any, bin_spec: BinSpec, q: FloatArray) -> Verdict:
         """Whether the object picked as ``estimate`` lies in ``bin_spec``, upright, undamaged."""
         picked = estimate.estimate if isinstance(estimate, Percept) else estimate
+        frame = self._corrected(frame)
         try:
             check = self.verifier.verify(frame, q, picked)
         except CannotPerceive as err:

@@ -285,6 +285,10 @@ class SupervisorConfig:
             before objects are reported (uncertain, too wide, ...), when it is wider than
             ``camera_width``: a frame that sees a metal cylinder at 320 × 240 with material
             confidence 0.57–0.77 sees it at 0.86–0.98 at 640 × 480.
+        check_cameras: At the start of each episode, take a 640 × 480 frame with each camera
+            and check its believed position against the bins' rims (the perceiver's
+            ``calibrate``, :mod:`adaptarm.perception.calibration`); a trusted offset is
+            corrected in every later frame of the episode.
     """
 
     decision_period: float = 0.04  # [s]
@@ -320,8 +324,10 @@ class SupervisorConfig:
     watch_delay: float = 0.01  # [s]
     watch_width: int = 160  # [px]
     confirm_width: int = 640  # [px]
+    check_cameras: bool = True
 
     def __post_init__(self) -> None:
+        as_bool(self.check_cameras, field="check_cameras")
         as_bool(self.adapt_grip, field="adapt_grip")
         as_bool(self.adapt_gains, field="adapt_gains")
         as_bool(self.adapt_friction, field="adapt_friction")
@@ -1013,6 +1019,23 @@ class Supervisor:
         yield from self._advance(self.config.perception_delay)
         return frame, result
 
+    def _check_cameras(self) -> Step[None]:
+        """Check each camera's believed position against the cell (``check_cameras``).
+
+        One 640 × 480 frame per camera, from where the arm stands; each check is an event
+        (``camera_check``: the offset found, the points it rests on, whether it is trusted and
+        corrected). A perceiver without ``calibrate`` (ground truth) skips it.
+        """
+        io = self._io
+        assert io is not None
+        calibrate = getattr(self.perception, "calibrate", None)
+        if not self.config.check_cameras or calibrate is None:
+            return
+        for camera in (C.OVERHEAD_CAMERA, C.WRIST_CAMERA):
+            check = calibrate(io.render(camera, 640, 480))
+            self._event("camera_check", **check.fields())
+        yield from self._advance(self.config.perception_delay)
+
     # ------------------------------------------------------------------ feasibility
     def _mass(self, est: Any) -> float:
         density = self.catalog.material(est.material).density
@@ -1211,6 +1234,7 @@ class Supervisor:
         pending: tuple[Any, BinSpec] | None = None  # released, awaiting verification
         last_look = False  # the scene was looked at again before the final reports
         try:
+            yield from self._check_cameras()
             while True:
                 self._enter(Phase.RECOGNISE)
                 yield from self._joint_move(Q_VIEW)
