@@ -9,7 +9,11 @@ environment is reset with that seed and that draw fixed, so the world, the objec
 sensor noise are the same for every method. Methods:
 
 * ``mpc`` — the zero action (the MPC alone, exactly);
-* ``mpc+rl`` — the residual policy file (default: the shipped one);
+* ``mpc+rl`` — the residual policy file (default: the shipped one), with the grip memory
+  where the policy was trained over it (as ``--controller mpc+rl`` runs it: the residual with
+  online adaptation);
+* ``mpc+rl-nomem`` — the same policy with the grip memory off (the residual alone);
+* ``mpc+adapt``, ``mpc+rl+adapt`` — the method with the grip memory on;
 * ``--baseline NAME=ZIP`` — a from-scratch SB3 model zip (``sac``, ``sac-her`` or
   ``ddpg-her``, trained by ``adaptarm train --algo ...``) acting deterministically on the
   direct-control environment (:mod:`adaptarm.policies.direct`: the policy drives the arm
@@ -202,7 +206,11 @@ def method_config(method: str, act: Any, config: EnvConfig) -> EnvConfig:
     if method.endswith("+adapt"):
         config = dataclasses.replace(config, adapt_grip=True)
     policy = getattr(act, "policy", None)
-    return config if policy is None else policy.env_config(config)
+    if policy is not None:
+        config = policy.env_config(config)
+    if method.endswith("-nomem"):
+        config = dataclasses.replace(config, adapt_grip=False)
+    return config
 
 
 def play(method: str, spec: str | None, config: EnvConfig, episodes: list[tuple[str, str, int]]):
@@ -215,7 +223,7 @@ def play(method: str, spec: str | None, config: EnvConfig, episodes: list[tuple[
     A policy plays with the action scaling it was trained with (:meth:`ResidualPolicy.env_config
     <adaptarm.policies.residual.ResidualPolicy.env_config>`).
     """
-    act = _actor(method.removesuffix("+adapt"), spec)
+    act = _actor(method.removesuffix("+adapt").removesuffix("-nomem"), spec)
     env = ResidualEnv(method_config(method, act, config))
     records = []
     try:
@@ -365,8 +373,8 @@ def build_parser(parser: argparse.ArgumentParser | None = None) -> argparse.Argu
     parser.add_argument(
         "--methods",
         default=None,
-        help="comma-separated subset of mpc, mpc+rl, mpc+adapt, mpc+rl+adapt, or '' for the "
-        "--baseline models alone (overrides --no-rl and --adapt)",
+        help="comma-separated subset of mpc, mpc+rl, mpc+rl-nomem, mpc+adapt, mpc+rl+adapt, "
+        "or '' for the --baseline models alone (overrides --no-rl and --adapt)",
     )
     parser.add_argument("--baseline", action="append", default=[], help="NAME=ZIP (SB3 model)")
     parser.add_argument("--curves", default=None, help="a training run folder to plot")
@@ -401,7 +409,13 @@ def run(args: argparse.Namespace, parser: argparse.ArgumentParser) -> dict[str, 
     if args.adapt:
         methods += [(f"{m}+adapt", spec) for m, spec in methods]
     if args.methods is not None:
-        known = {"mpc": None, "mpc+rl": args.policy, "mpc+adapt": None, "mpc+rl+adapt": args.policy}
+        known = {
+            "mpc": None,
+            "mpc+rl": args.policy,
+            "mpc+rl-nomem": args.policy,
+            "mpc+adapt": None,
+            "mpc+rl+adapt": args.policy,
+        }
         wanted = [m for m in args.methods.split(",") if m]  # "": the baselines alone
         unknown = [m for m in wanted if m not in known]
         if unknown:

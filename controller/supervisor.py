@@ -1208,6 +1208,7 @@ class Supervisor:
         self._episode = episode
         self._outcome = EpisodeOutcome(episode=episode)
         self._residual = Residual()
+        self._phase = Phase.RECOGNISE  # the camera check's decision points are the first phase's
         self._target = None  # an episode cut short must not leave its target to the next one
         self._put_back = None
         self._grip = GripperCommand.open()

@@ -156,6 +156,9 @@ def test_benchmark_plays_the_policy_as_the_controller_does():
     config = method_config("mpc+rl", act, EnvConfig(objects=("plastic_box",), episode_time=3.0))
     assert config.action == reference.action and config.action_repeat == 1
     assert config.adapt_grip == reference.adapt_grip
+    # The residual alone: the same scaling, the grip memory off.
+    alone = method_config("mpc+rl-nomem", act, EnvConfig(objects=("plastic_box",)))
+    assert alone.action == reference.action and not alone.adapt_grip
     env = ResidualEnv(config)
     try:
         env.reset(seed=50_200)
