@@ -116,7 +116,7 @@ class VisionPerceiver:
         robot believes them.
         """
         check = check_camera(frame, self.perception.cell, self.calibration)
-        if check.trusted and np.any(check.correction):
+        if np.any(check.correction):  # zeros unless trusted and beyond the deadband
             self.corrections[frame.camera.name] = check.correction
         else:
             self.corrections.pop(frame.camera.name, None)

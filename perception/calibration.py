@@ -36,7 +36,6 @@ import numpy as np
 import numpy.typing as npt
 
 from adaptarm._schema import as_float, as_int
-from adaptarm.errors import ConfigError
 from adaptarm.perception.camera import RayGrid
 from adaptarm.perception.cellmap import CellMap
 from adaptarm.sim.render import CameraModel, Frame
@@ -79,23 +78,12 @@ class CalibrationConfig:
             ("fine_step", 0.01),
             ("rim_band", 0.05),
             ("table_band", 0.1),
-            ("deadband", 0.05),
         ):
-            object.__setattr__(self, name, as_float(getattr(self, name), field=name, lo=0.0, hi=hi))
-        for name in ("search", "coarse_step", "fine_step", "rim_band", "table_band"):
-            if getattr(self, name) <= 0.0:
-                raise ConfigError(
-                    "calibration", field=name, value=getattr(self, name), allowed="> 0 m"
-                )
-        object.__setattr__(self, "stride", as_int(self.stride, field="stride", lo=1, hi=16))
-        object.__setattr__(
-            self, "min_points", as_int(self.min_points, field="min_points", lo=1, hi=10**6)
-        )
-        object.__setattr__(
-            self,
-            "min_fraction",
-            as_float(self.min_fraction, field="min_fraction", lo=0.0, hi=1.0),
-        )
+            as_float(getattr(self, name), field=name, positive=True, hi=hi)
+        as_float(self.deadband, field="deadband", lo=0.0, hi=0.05)
+        as_float(self.min_fraction, field="min_fraction", lo=0.0, hi=1.0)
+        as_int(self.stride, field="stride", lo=1, hi=16)
+        as_int(self.min_points, field="min_points", lo=1, hi=10**6)
 
 
 @dataclass(frozen=True, kw_only=True)
@@ -208,13 +196,12 @@ def check_camera(
 
     if not cell.bins:
         return untrusted("the cell map has no bins to check against")
-    rays = RayGrid(frame.camera)
     s = cfg.stride
-    depth = np.asarray(frame.depth, dtype=np.float64)[::s, ::s]
-    seen = np.isfinite(depth) & (depth > 0.0)
-    if not np.any(seen):
+    depth = np.asarray(frame.depth)[::s, ::s]
+    rows, cols = np.nonzero(np.isfinite(depth) & (depth > 0.0))
+    if not len(rows):
         return untrusted("no depth in the frame")
-    P = rays.origin + depth[seen][:, None] * np.asarray(rays.rays[::s, ::s][seen], np.float64)
+    P = RayGrid(frame.camera).points(frame.depth, s * rows, s * cols)
     # Height: the table top away from the fixtures (objects are a small share of it).
     table = (
         cell.on_table(P, inset=0.02)
