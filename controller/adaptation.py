@@ -106,11 +106,15 @@ class ActuatorGainEstimator:
         c = np.asarray(commanded, dtype=np.float64)
         m = np.asarray(measured, dtype=np.float64)
         ok = np.isfinite(c) & np.isfinite(m)
-        if not np.any(ok):
-            return self.gain
         lam = self._lam
-        self._sxy[ok] = lam * self._sxy[ok] + c[ok] * m[ok]
-        self._sxx[ok] = lam * self._sxx[ok] + c[ok] * c[ok]
+        if ok.all():  # every physics step: the same sums without the masks
+            self._sxy = lam * self._sxy + c * m
+            self._sxx = lam * self._sxx + c * c
+        elif ok.any():
+            self._sxy[ok] = lam * self._sxy[ok] + c[ok] * m[ok]
+            self._sxx[ok] = lam * self._sxx[ok] + c[ok] * c[ok]
+        else:
+            return self.gain
         self.gain = (self._sxy + self._rho) / (self._sxx + self._rho)
         return self.gain
 

@@ -329,11 +329,11 @@ class ArmController:
         if self._tau_prev is not None:
             step = self.limits.dtau_max * self.physics_dt
             limited = np.clip(tau, self._tau_prev - step, self._tau_prev + step)
-            if np.any(limited != tau):
+            if (limited != tau).any():
                 self.counters.rate_limited += 1
             tau = limited
         clipped = np.clip(tau, -self.limits.tau_max, self.limits.tau_max)
-        self.saturated = bool(np.any(clipped != tau))
+        self.saturated = bool((clipped != tau).any())
         self.counters.saturated += self.saturated
         tau = clipped
         self._tau_prev = tau

@@ -263,6 +263,14 @@ class SafetyMonitor:
         self._q_lo = limits.q_min + margin
         self._q_hi = limits.q_max - margin
         self._scale = 1.0 + self.config.rtol
+        self._tol = self.config.rtol * (limits.q_max - limits.q_min)
+        # The fused check's rows: velocity, acceleration, torque, jerk, torque rate.
+        self._rows = np.zeros((5, 7))
+        self._row_limits = np.stack(
+            [limits.v_max, limits.a_max, limits.tau_max, limits.j_max, limits.dtau_max]
+        ).astype(np.float64)
+        ws = self.config.workspace
+        self._ws_box = (*(float(x) for x in ws.lo), *(float(x) for x in ws.hi))
         self.report = SafetyReport()
         self._streams = {"command": _Stream(), "measured": _Stream()}
 
@@ -363,7 +371,7 @@ class SafetyMonitor:
             self._model, self._data, self._tcp_frame, pin.ReferenceFrame.LOCAL_WORLD_ALIGNED
         ).linear
         n = 0
-        speed = float(np.linalg.norm(velocity))
+        speed = math.sqrt(float(velocity @ velocity))  # np.linalg.norm's own formula
         limit = self.limits.tcp_speed_max
         if speed > limit * self._scale:
             self._record(
@@ -378,8 +386,10 @@ class SafetyMonitor:
             n += 1
         p = self._data.oMf[self._tcp_frame].translation
         ws = self.config.workspace
-        radius = math.hypot(float(p[0]), float(p[1]))
-        if radius <= ws.radius and (p >= ws.lo).all() and (p <= ws.hi).all():
+        x, y, z = p.tolist()
+        radius = math.hypot(x, y)
+        x0, y0, z0, x1, y1, z1 = self._ws_box
+        if radius <= ws.radius and x0 <= x <= x1 and y0 <= y <= y1 and z0 <= z <= z1:
             return n
         outside = [
             f"{axis} {'≥' if bound == 'lo' else '≤'} {lim:.3f} m"
@@ -402,6 +412,56 @@ class SafetyMonitor:
             )
             n += 1
         return n
+
+    def _quick(
+        self,
+        stream: _Stream,
+        t: float,
+        q: FloatArray | None,
+        v: FloatArray | None,
+        a: FloatArray | None,
+        tau: FloatArray | None,
+        derive: bool,
+    ) -> bool:
+        """Whether every joint check passes, decided by one fused comparison (the common case).
+
+        The same quantities as the per-signal checks, by the same divisions, so the verdict is
+        theirs at every boundary; a NaN or infinity makes its ratio fail the comparison, and
+        the per-signal checks then name it. On True the stream advances as
+        :meth:`_differences` would advance it; on False nothing has changed. Written out by
+        hand because the checks run twice per physics step: one comparison of a (5, 7) array
+        costs a fifth of the eleven separate ones.
+        """
+        if q is not None:
+            excess = np.maximum(self._q_lo - q, q - self._q_hi)
+            if not (excess - self._tol).max() <= 0.0:
+                return False
+        rows = self._rows
+        dt = t - stream.t
+        fresh = not (dt > 0.0)
+        a_new = a
+        if derive and a is None and v is not None and not fresh and stream.v is not None:
+            a_new = (v - stream.v) / dt
+        rows[0] = 0.0 if v is None else v
+        rows[1] = 0.0 if a_new is None else a_new
+        rows[2] = 0.0 if tau is None else tau
+        if derive and a_new is not None and not fresh and stream.a is not None:
+            rows[3] = (a_new - stream.a) / dt
+        else:
+            rows[3] = 0.0
+        if tau is not None and not fresh and stream.tau is not None:
+            rows[4] = (tau - stream.tau) / dt
+        else:
+            rows[4] = 0.0
+        np.abs(rows, out=rows)
+        np.divide(rows, self._row_limits, out=rows)
+        if not rows.max() <= self._scale:
+            return False
+        stream.t = t
+        stream.v = None if v is None else v.copy()
+        stream.a = None if a_new is None else (a_new.copy() if a_new is a else a_new)
+        stream.tau = None if tau is None else tau.copy()
+        return True
 
     def _differences(
         self,
@@ -501,6 +561,11 @@ class SafetyMonitor:
         for name, x in (("q", qa), ("v", va), ("a", aa), ("tau", ta)):
             if x is not None and x.shape != (7,):
                 raise ConfigError(f"{source} {name} must have 7 entries", field=name, value=x.shape)
+        stream = self._streams[source]
+        if self._quick(stream, t, qa, va, aa, ta, derive):
+            if qa is not None and va is not None:
+                return self._tcp_checks(t, source, qa, va)
+            return 0
         if not self._finite(t, source, q=qa, v=va, a=aa, tau=ta):
             self._streams[source] = _Stream()
             return 1

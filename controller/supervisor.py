@@ -2219,16 +2219,23 @@ class Supervisor:
         window = max(round(0.01 / io.timestep), 1)
         load: list[FloatArray] = []
         limit: list[float] = []
-        recent: deque[FloatArray] = deque(maxlen=window)
+        recent: deque[tuple[float, ...]] = deque(maxlen=window)
 
         def touched() -> float | None:
             r = io.sensors()
             if not r.ft_valid or io.time < settle_until:
                 return None
-            recent.append(np.asarray(r.wrist_force, dtype=np.float64))
+            recent.append(tuple(np.asarray(r.wrist_force, dtype=np.float64).tolist()))
             if len(recent) < window:
                 return None
-            mean = np.mean(recent, axis=0)
+            # np.mean(recent, axis=0) to the bit (it sums the rows in order), in plain floats:
+            # this runs every physics step of a guarded motion.
+            sx = sy = sz = 0.0
+            for x, y, z in recent:
+                sx += x
+                sy += y
+                sz += z
+            mean = np.array([sx / window, sy / window, sz / window])
             if not load:
                 load.append(mean)
                 # Six standard errors of the difference of two window means: a noisy sensor

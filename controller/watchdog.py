@@ -305,7 +305,7 @@ class Watchdog:
             self._bad_joints = 0
             self._flag("joints", None)
         fresh = self._last_s is None or s.time > self._last_s.time
-        q_moved = self._last_s is not None and bool(np.any(s.q != self._last_s.q))
+        q_moved = self._last_s is not None and s.q.tolist() != self._last_s.q.tolist()
         if s.ft_valid:
             code = self._check_values(
                 "ft",
@@ -382,20 +382,25 @@ class Watchdog:
         q_moved: bool,
         low: float | None = None,
     ) -> str | None:
-        st = self._streams.setdefault(stream, _Stream())
+        st = self._streams.get(stream)
+        if st is None:
+            st = self._streams[stream] = _Stream()
         prefix = "W_" + stream.upper()
         code: str | None = None
-        if not np.isfinite(x).all():
+        # Plain floats: for a handful of values, twice per physics step, Python's comparisons
+        # cost a fraction of numpy's per-call overhead.
+        xs = np.asarray(x, dtype=np.float64).tolist()
+        if not all(math.isfinite(v) for v in xs):
             code = prefix + "_NONFINITE"
-        elif (np.abs(x) > hi).any() or (low is not None and np.any(x < low)):
+        elif any(abs(v) > hi for v in xs) or (low is not None and any(v < low for v in xs)):
             code = prefix + "_RANGE"
         elif fresh:
-            same = st.last_value is not None and np.array_equal(x, st.last_value)
-            if same and q_moved and bool(np.any(x != 0.0)):  # no contact reads 0: not stuck
+            same = st.last_value is not None and xs == st.last_value
+            if same and q_moved and any(v != 0.0 for v in xs):  # no contact reads 0: not stuck
                 st.same += 1
-            elif st.last_value is None or not np.array_equal(x, st.last_value):
+            elif not same:
                 st.same = 0
-            st.last_value = x.copy()
+            st.last_value = xs
             if st.same >= self.config.stuck_readings:
                 code = prefix + "_STUCK"
         elif st.same >= self.config.stuck_readings:

@@ -10,6 +10,8 @@ detector inside its 30 ms budget (a full :meth:`CameraModel.backproject` costs �
 
 from __future__ import annotations
 
+import functools
+
 import numpy as np
 import numpy.typing as npt
 
@@ -34,11 +36,7 @@ class RayGrid:
 
     def __init__(self, camera: CameraModel) -> None:
         self.camera = camera
-        K = camera.K
-        v, u = np.indices((camera.height, camera.width), dtype=np.float64)
-        x = (u - K[0, 2]) / K[0, 0]
-        y = (v - K[1, 2]) / K[1, 1]
-        rays_cam = np.stack([x, y, np.ones_like(x)], axis=-1)
+        rays_cam = _camera_rays(camera.width, camera.height, camera.K.tobytes())
         R = camera.T_world_cam[:3, :3]
         self.origin: FloatArray = camera.T_world_cam[:3, 3].copy()
         self.rays: Float32Array = (rays_cam @ R.T).astype(np.float32)
@@ -56,6 +54,21 @@ class RayGrid:
         d = np.asarray(depth, dtype=np.float64)[r, c]
         rays = np.asarray(self.rays[r, c], dtype=np.float64)
         return np.asarray(self.origin + d[:, None] * rays, dtype=np.float64)
+
+
+@functools.lru_cache(maxsize=8)
+def _camera_rays(width: int, height: int, K_bytes: bytes) -> FloatArray:
+    """The rays (H, W, 3) in the camera frame, ``K⁻¹ (u, v, 1)ᵀ`` (read-only).
+
+    They depend on the intrinsics only, so a moving camera (the wrist's) computes them once.
+    """
+    K = np.frombuffer(K_bytes, dtype=np.float64).reshape(3, 3)
+    v, u = np.indices((height, width), dtype=np.float64)
+    x = (u - K[0, 2]) / K[0, 0]
+    y = (v - K[1, 2]) / K[1, 1]
+    rays = np.stack([x, y, np.ones_like(x)], axis=-1)
+    rays.setflags(write=False)
+    return rays
 
 
 def camera_key(camera: CameraModel) -> tuple[int, int, bytes, bytes]:

@@ -459,7 +459,9 @@ class Detector:
         img = rgb[y0:y1, x0:x1].astype(np.float32)
         gx = cv2.Sobel(img, cv2.CV_32F, 1, 0, ksize=3)
         gy = cv2.Sobel(img, cv2.CV_32F, 0, 1, ksize=3)
-        colour = np.sqrt((gx * gx + gy * gy).max(axis=2)) * 0.25
+        g2 = gx * gx + gy * gy
+        # the largest of the three channels (.max(axis=2), a strided reduction, is 3× slower)
+        colour = np.sqrt(np.maximum(np.maximum(g2[..., 0], g2[..., 1]), g2[..., 2])) * 0.25
         edge |= colour > cfg.colour_edge
         core = (m > 0) & ~edge
         n, lab, stats, _ = cv2.connectedComponentsWithStats(core.astype(np.uint8), connectivity=4)

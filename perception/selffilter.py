@@ -151,21 +151,23 @@ class RobotSelfFilter:
         out = np.zeros(len(p), dtype=bool)
         if not len(p):
             return out
-        # Column arrays and float32: the test runs on tens of thousands of points per frame.
+        # Column arrays and float32: the test runs on tens of thousands of points per frame
+        # (most of a wrist frame: the hand's capsule holds that camera, so its image gate is
+        # the whole frame). Each capsule's box test runs on the whole contiguous columns,
+        # which is several times faster than gathering the points not yet found first.
         x, y, z = (np.ascontiguousarray(p[:, i]) for i in range(3))
-        todo = np.arange(len(p))
         for cap in self.capsules(q, gripper_width):
-            if not len(todo):
-                break
             lo = np.minimum(cap.a, cap.b) - cap.radius
             hi = np.maximum(cap.a, cap.b) + cap.radius
-            xt, yt, zt = x[todo], y[todo], z[todo]
-            near = (
-                (xt >= lo[0]) & (xt <= hi[0]) & (yt >= lo[1]) & (yt <= hi[1]) & (zt >= lo[2])
-            ) & (zt <= hi[2])
-            if not near.any():
+            near = (x >= lo[0]) & (x <= hi[0])
+            near &= y >= lo[1]
+            near &= y <= hi[1]
+            near &= z >= lo[2]
+            near &= z <= hi[2]
+            near &= ~out
+            idx = np.flatnonzero(near)
+            if not len(idx):
                 continue
-            idx = todo[near]
             a = cap.a.astype(np.float32)
             d = (cap.b - cap.a).astype(np.float32)
             rel = p[idx] - a
@@ -173,5 +175,4 @@ class RobotSelfFilter:
             off = rel - t[:, None] * d
             inside = np.einsum("ij,ij->i", off, off) <= cap.radius**2
             out[idx[inside]] = True
-            todo = todo[~out[todo]]
         return out

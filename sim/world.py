@@ -290,6 +290,7 @@ class World:
             self.data.qpos[adr : adr + 3] = (obj.position[0], obj.position[1], obj.half_height())
             self.data.qpos[adr + 3 : adr + 7] = object_quat(obj)
         self._motions = [obj.motion() for obj in scenario.objects]
+        self._pushed = any(self._motions)
         for spec, mocap in self._appearing:
             self.data.mocap_pos[mocap] = np.add(spec.position, HIDDEN_OFFSET)
         self._pending = list(self._appearing)
@@ -421,6 +422,8 @@ class World:
         a critically damped PI velocity loop, so the object slides at the push velocity like a
         pushed part.
         """
+        if not self._pushed:
+            return  # no object of this episode is ever pushed (nothing to drive or release)
         t = self.time
         g = -float(self.model.opt.gravity[2])
         for k, motion in enumerate(self._motions):
@@ -495,10 +498,12 @@ class World:
         ncon = d.ncon
         touching: dict[int, list[int]] = {}
         touched = False
+        geoms: list[list[int]] = []
         if ncon:
             # A plain loop: with ~20 contacts it is several times faster than numpy's overhead.
             bits, owner = self._geom_bits_list, self._geom_object_list
-            for i, (g1, g2) in enumerate(d.contact.geom[:ncon].tolist()):
+            geoms = d.contact.geom[:ncon].tolist()
+            for i, (g1, g2) in enumerate(geoms):
                 b = bits[g1] | bits[g2]
                 if b == _ROBOT_BIT | _OBSTACLE_BIT:
                     touched = True
@@ -520,7 +525,7 @@ class World:
             pads = [False, False]
             on_floor = False
             for i in touching.get(k, ()):
-                g1, g2 = (int(g) for g in d.contact.geom[i])
+                g1, g2 = geoms[i]
                 other = g2 if self._geom_object[g1] == k else g1
                 if other == self.index.floor_geom:
                     on_floor = True

@@ -7,6 +7,8 @@ import math
 import numpy as np
 import pinocchio as pin
 import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
 
 from adaptarm.controller import trajectory
 from adaptarm.controller.demo import TOUR
@@ -290,3 +292,62 @@ def test_paths_keep_the_jerk_the_torque_rate_allows():
     monitor = SafetyMonitor()
     _run_closed_loop(TOUR, PANDA_LIMITS, SAFE_SPEED, monitor)
     assert monitor.report.ok, monitor.report.summary()
+
+
+# ---------------------------------------------------------------------- the fused fast path
+@settings(max_examples=40, deadline=None)
+@given(
+    seed=st.integers(0, 2**32 - 1),
+    n=st.integers(1, 40),
+    wild=st.floats(0.0, 0.5),
+    kind=st.sampled_from(["command", "command_no_a", "measured", "measured_tau"]),
+)
+def test_fused_check_counts_what_the_separate_checks_count(seed, n, wild, kind):
+    """The fused comparison (one (5, 7) array) gives the per-signal checks' verdicts, exactly.
+
+    Two monitors see the same stream, one with the fast path switched off. The stream drifts
+    smoothly inside the limits (the fast path's case) and, at a rate ``wild``, jumps to
+    values on, just beyond (1 + rtol) or far beyond a limit, NaN or infinity, or repeats or
+    skips a time stamp.
+    """
+    rng = np.random.default_rng(seed)
+    fast, slow = SafetyMonitor(), SafetyMonitor()
+    slow._quick = lambda *args, **kwargs: False  # type: ignore[method-assign]
+    passed = 0
+    original = fast._quick
+
+    def counting(*args, **kwargs):
+        nonlocal passed
+        ok = original(*args, **kwargs)
+        passed += ok
+        return ok
+
+    fast._quick = counting  # type: ignore[method-assign]
+    lim = PANDA_LIMITS
+    mid, half = 0.5 * (lim.q_max + lim.q_min), 0.5 * (lim.q_max - lim.q_min)
+    x = rng.uniform(-0.5, 0.5, (4, 7))  # q, v, a, tau as fractions of their ranges
+    special = np.array([np.nan, np.inf, -np.inf, 1.0, -1.0, 1.0 + 1e-6, 1.0 + 2e-6, 1.3])
+    t = 0.0
+    for _ in range(n):
+        t += rng.choice([0.0, DT, 2 * DT]) if rng.random() < wild else DT
+        x = np.clip(x + rng.normal(0.0, 1e-4, x.shape), -0.9, 0.9)
+        sample = x.copy()
+        if rng.random() < wild:
+            sample[rng.integers(4), rng.integers(7)] = rng.choice(special)
+        q = mid + half * sample[0]
+        v, a, tau = lim.v_max * sample[1], lim.a_max * sample[2], lim.tau_max * sample[3]
+        for m in (fast, slow):
+            if kind == "command":
+                m.check_command(t, q=q, v=v, a=a, tau=tau)
+            elif kind == "command_no_a":
+                m.check_command(t, q=q, v=v, tau=tau)
+            elif kind == "measured":
+                m.check_state(t, q, v)
+            else:
+                m.check_state(t, q, v, tau)
+        assert fast.report.counts == slow.report.counts
+    assert [x.message for x in fast.report.violations] == [
+        x.message for x in slow.report.violations
+    ]
+    if wild == 0.0:
+        assert passed == n  # a smooth stream inside the limits never needs the full checks
