@@ -19,6 +19,7 @@ import pytest
 from oracle import OraclePerception
 
 from adaptarm.api import run
+from adaptarm.benchmarks import archive
 from adaptarm.cli import main
 from adaptarm.errors import ConfigError
 from adaptarm.runlog import read_events
@@ -135,3 +136,39 @@ def test_resume_plays_each_missing_episode_once(killed_run):
     assert [e["seed"] for e in metrics["episodes_detail"]] == [7, 8, 9]
     assert metrics["phases"]["grasp"]["attempts"] == sum(r["phases"]["grasp"][0] for r in records)
     assert read_events(out / "events.jsonl") == events
+
+
+def test_an_archived_run_is_restored_and_resumed(killed_run, tmp_path):
+    """An archived run, restored elsewhere, resumes like the original (benchmarks/archive.py).
+
+    Solve times are dropped and events gzipped; the resume plays only the missing episodes; a
+    restore never writes over a folder that holds episodes, and the CLI then exits 2.
+    """
+    done = len(_lines(killed_run / "episodes.jsonl"))  # 1, or 3 once resumed by another test
+    saved = archive.save(killed_run, tmp_path / "archive")
+    assert saved == [tmp_path / "archive"]
+    kept = _lines(tmp_path / "archive" / "episodes.jsonl")
+    assert [r["record"]["episode"] for r in kept] == list(range(done))
+    assert "solve_times" not in kept[0]
+    assert (tmp_path / "archive" / "events.jsonl.gz").is_file()
+    restored = archive.restore(tmp_path / "archive", tmp_path / "run")
+    assert restored == [tmp_path / "run"]
+    assert (tmp_path / "run" / "events.jsonl").read_bytes() == (
+        killed_run / "events.jsonl"
+    ).read_bytes()
+    played = []
+    result = run(
+        TINY,
+        episodes=3,
+        seed=7,
+        out=tmp_path / "run",
+        resume=True,
+        perception_factory=OraclePerception,
+        progress=lambda k, record: played.append(k),
+    )
+    assert played == list(range(done, 3))
+    assert result.episodes == 3
+    records = _lines(tmp_path / "run" / "episodes.jsonl")
+    assert [r["record"]["episode"] for r in records] == [0, 1, 2]
+    assert archive.main(["restore", str(tmp_path / "archive"), str(tmp_path / "run")]) == 2
+    assert archive.main(["save", str(tmp_path / "empty"), str(tmp_path / "x")]) == 2
