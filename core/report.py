@@ -110,9 +110,18 @@ def _grip_plot(grips: list[tuple[float, float]], out: Path) -> str:
 
 def _margin_plot(margins: Any, out: Path) -> str:
     fig, ax = plt.subplots(figsize=(5, 3))
-    if margins is not None and len(margins):
-        m = np.asarray(margins, dtype=np.float64)
+    m = np.asarray([] if margins is None else margins, dtype=np.float64)
+    if len(m) and np.isfinite(m).all():
         ax.bar([f"j{i + 1}" for i in range(len(m))], np.degrees(m), color="#64b5cd")
+    else:  # a resume that found every episode done plays none: no margin was kept
+        ax.text(
+            0.5,
+            0.5,
+            "no episode was played by this process",
+            ha="center",
+            va="center",
+            transform=ax.transAxes,
+        )
     ax.set_ylabel("closest approach [deg]")
     ax.set_title("Joint-limit margins kept")
     return _save(fig, out / "margins.png")
