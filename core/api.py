@@ -45,6 +45,7 @@ from adaptarm.runlog import (
     EventLog,
     atomic_write_json,
     atomic_write_text,
+    code_version,
     read_events,
     truncate_after,
 )
@@ -642,6 +643,7 @@ class Session:
                 sup.stats[phase].successes - before[phase][1],
             ]
         line = {
+            "code": code_version(),
             "record": dataclasses.asdict(record),
             "phases": phases,
             "infeasible": infeasible,

@@ -8,13 +8,46 @@ every line it finished; the kernel keeps flushed data even when the process dies
 
 from __future__ import annotations
 
+import functools
 import json
 import math
 import os
+import subprocess
 import tempfile
 from collections.abc import Callable, Mapping
 from pathlib import Path
 from typing import IO, Any
+
+
+@functools.lru_cache(maxsize=1)
+def code_version() -> str:
+    """The code a run was made with: a git commit, or the package version.
+
+    The commit is the one of the checkout the package was imported from (``+dirty`` with
+    uncommitted changes to tracked files); outside a checkout, ``adaptarm.__version__``. Runs
+    recorded over several sessions (``benchmarks/archive.py``) keep it per episode.
+    """
+    from adaptarm import __version__
+
+    here = Path(__file__).resolve().parent
+    try:
+        head = subprocess.run(
+            ["git", "-C", str(here), "rev-parse", "--short", "HEAD"],
+            capture_output=True,
+            text=True,
+            timeout=10,
+            check=True,
+        ).stdout.strip()
+        dirty = subprocess.run(
+            ["git", "-C", str(here), "status", "--porcelain", "--untracked-files=no"],
+            capture_output=True,
+            text=True,
+            timeout=10,
+            check=True,
+        ).stdout.strip()
+    except (OSError, subprocess.SubprocessError):
+        return __version__
+    return f"{head}+dirty" if dirty else head
 
 
 def _finite(value: Any) -> Any:

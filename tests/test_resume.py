@@ -150,6 +150,7 @@ def test_an_archived_run_is_restored_and_resumed(killed_run, tmp_path):
     kept = _lines(tmp_path / "archive" / "episodes.jsonl")
     assert [r["record"]["episode"] for r in kept] == list(range(done))
     assert "solve_times" not in kept[0]
+    assert kept[0]["code"]  # the commit (or version) the episode was played with
     assert (tmp_path / "archive" / "events.jsonl.gz").is_file()
     restored = archive.restore(tmp_path / "archive", tmp_path / "run")
     assert restored == [tmp_path / "run"]
