@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import argparse
 import sys
+import time
 from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
@@ -135,11 +136,14 @@ def _cmd_run(args: argparse.Namespace) -> int:
     # The bar starts with the first finished episode: an invalid setting (found by run() before
     # it plays anything) stays one line on stderr.
     bars: list[Any] = []
+    t_start = time.time()  # tqdm's clock: the rate counts the first episode's time too
 
     def progress(k: int, record: object) -> None:
         if not bars:
             desc = f"{args.scenario} ({args.controller})"
-            bars.append(tqdm(total=args.episodes, initial=k, unit="episode", desc=desc))
+            bar = tqdm(total=args.episodes, initial=k, unit="episode", desc=desc, smoothing=0)
+            bar.start_t = t_start  # mean rate over the whole run, from its start
+            bars.append(bar)
         bar = bars[0]
         bar.update(1)
         bar.set_postfix(
