@@ -7,6 +7,7 @@ with status 2; no traceback.
 from __future__ import annotations
 
 import argparse
+import math
 import sys
 import time
 from collections.abc import Sequence
@@ -184,7 +185,10 @@ def _cmd_run(args: argparse.Namespace) -> int:
         ("safety violations", m["safety_violations"]),
         (
             "reaction latency p50 / p99 [ms]",
-            f"{m['reaction_latency_ms']['p50']:.0f} / {m['reaction_latency_ms']['p99']:.0f}",
+            f"{m['reaction_latency_ms']['p50']:.0f} / {m['reaction_latency_ms']['p99']:.0f}"
+            if m["reaction_latency_ms"]["p50"] is not None
+            and math.isfinite(m["reaction_latency_ms"]["p50"])
+            else "none graded (no target moved)",
         ),
         ("real-time factor", f"{m['real_time_factor']:.2f}"),
     ]
