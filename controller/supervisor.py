@@ -910,6 +910,12 @@ class Supervisor:
         self._next_watch = io.time + cfg.watch_period
         w = cfg.watch_width
         frame = io.render(C.OVERHEAD_CAMERA, w, (3 * w) // 4)
+        if frame.time < io.time - 1e-9:
+            # The watchdog's last good frame, handed on for a dropped one: it shows the arm
+            # where it was, and the self-filter at today's configuration would leave the moved
+            # arm in it as an obstacle (seen under camera_drop: tall phantom boxes across the
+            # transport, every path blocked). That scene was looked at already.
+            return
         s = io.sensors()
         held_at, radius = None, 0.0
         if self._carrying is not None:

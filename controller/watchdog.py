@@ -82,7 +82,8 @@ class WatchdogConfig:
 
     Attributes:
         black_level: Mean colour [0-255] below which a frame is black.
-        frame_max_age: Oldest last-good frame reused instead of a bad one [s].
+        frame_max_age: Oldest last-good frame reused instead of a bad one [s]; it is reused
+            only while no joint has moved more than ``frozen_motion`` since it was taken.
         frame_retries: Fresh frames asked for before falling back.
         frozen_motion: Joint motion [rad] between two identical wrist frames that shows the
             camera is frozen.
@@ -473,7 +474,14 @@ class Watchdog:
                 self._good_frames[camera] = (again, np.asarray(q).copy())
                 return again
         good = self._good_frames.get(camera)
-        if good is not None and self.clock() - good[0].time <= self.config.frame_max_age:
+        # The last good frame stands in only while the arm has not moved since: perception and
+        # the obstacle watch remove the arm from a frame where the joints are now, so an older
+        # view of a moving arm leaves it in the picture (seen under camera_drop: the arm read
+        # as tall obstacles across the transport, an object hidden by where the arm had been).
+        still = good is not None and (
+            float(np.max(np.abs(np.asarray(q) - good[1]))) <= self.config.frozen_motion
+        )
+        if good is not None and still and self.clock() - good[0].time <= self.config.frame_max_age:
             self.counters.frame_fallbacks += 1
             self.counters.recoveries += 1
             self._emit(

@@ -197,3 +197,19 @@ def test_without_the_watch_the_arm_runs_into_the_board():
         assert session.world.counters.obstacle_contact_steps > 0
     finally:
         session.close()
+
+
+def test_a_frame_taken_before_the_arm_moved_shows_the_arm_as_an_obstacle():
+    """Why the supervisor's watch skips the watchdog's stale fallback frames.
+
+    The self-filter removes the arm where ``q`` puts it; a frame taken before the arm moved,
+    read with the configuration of now, leaves the arm's old pixels as an unknown obstacle
+    (`camera_drop` hands on such frames). The same frame with its own configuration is clean.
+    """
+    with World(load_scenario("default"), seed=0) as world:
+        watch = ObstacleWatch(world.scenario)
+        q_then = np.array(world.sensors().q)
+        frame = world.render("overhead", 160, 120)
+        q_now = q_then + np.array([0.6, 0.3, 0.0, 0.3, 0.0, 0.0, 0.0])
+        assert watch.look(frame, q_then) == []
+        assert watch.look(frame, q_now) != []
