@@ -1007,6 +1007,7 @@ def run(
             value=progress,
             allowed="a function (episode, record), or None",
         )
+    code_version()  # read now, while the checkout holds the code this process imported
     session = Session(
         scenario,
         seed=seed,
