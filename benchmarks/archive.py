@@ -31,9 +31,16 @@ PLAIN = ("config.toml", "scenario.toml", "metrics.json")
 DROPPED = ("solve_times",)
 
 
-def runs_under(root: Path) -> list[Path]:
-    """Every run folder (one holding ``config.toml``) at or under ``root``, sorted."""
-    return sorted(p.parent for p in root.rglob("config.toml"))
+def runs_under(root: Path, what: str = "run folder") -> list[Path]:
+    """Every run folder (one holding ``config.toml``) at or under ``root``, sorted.
+
+    Raises:
+        FileNotFoundError: There is none (the message says ``what`` was looked for).
+    """
+    runs = sorted(p.parent for p in root.rglob("config.toml"))
+    if not runs:
+        raise FileNotFoundError(f"no {what} (with config.toml) under {root}")
+    return runs
 
 
 def save(run_root: Path, dest: Path) -> list[Path]:
@@ -46,8 +53,6 @@ def save(run_root: Path, dest: Path) -> list[Path]:
         FileNotFoundError: No run folder under ``run_root``.
     """
     runs = runs_under(run_root)
-    if not runs:
-        raise FileNotFoundError(f"no run folder (with config.toml) under {run_root}")
     out = []
     for run in runs:
         target = dest / run.relative_to(run_root)
@@ -87,9 +92,7 @@ def restore(archive_root: Path, run_root: Path) -> list[Path]:
         FileExistsError: A run folder to restore already holds episodes (nothing is merged
             into, or overwritten in, a live run).
     """
-    runs = runs_under(archive_root)
-    if not runs:
-        raise FileNotFoundError(f"no archived run (with config.toml) under {archive_root}")
+    runs = runs_under(archive_root, "archived run")
     out = []
     for arch in runs:
         target = run_root / arch.relative_to(archive_root)
