@@ -169,6 +169,11 @@ class WatchdogConfig:
 _DEBOUNCE = 0.1
 
 
+def _joint_motion(q: npt.ArrayLike, q_then: FloatArray) -> float:
+    """The largest joint motion [rad] from ``q_then`` to ``q``."""
+    return float(np.max(np.abs(np.asarray(q) - q_then)))
+
+
 @dataclass
 class _Stream:
     """Health of one stream: the detection in force, and counts."""
@@ -424,7 +429,7 @@ class Watchdog:
             last, q_last = good
             if frame.time <= last.time and self.clock() > last.time:
                 return "W_FRAME_FROZEN"
-            moved = float(np.max(np.abs(np.asarray(q) - q_last)))
+            moved = _joint_motion(q, q_last)
             moving = camera == "wrist" and moved > self.config.frozen_motion
             if moving and np.array_equal(rgb, last.rgb):
                 return "W_FRAME_FROZEN"
@@ -478,9 +483,7 @@ class Watchdog:
         # the obstacle watch remove the arm from a frame where the joints are now, so an older
         # view of a moving arm leaves it in the picture (seen under camera_drop: the arm read
         # as tall obstacles across the transport, an object hidden by where the arm had been).
-        still = good is not None and (
-            float(np.max(np.abs(np.asarray(q) - good[1]))) <= self.config.frozen_motion
-        )
+        still = good is not None and _joint_motion(q, good[1]) <= self.config.frozen_motion
         if good is not None and still and self.clock() - good[0].time <= self.config.frame_max_age:
             self.counters.frame_fallbacks += 1
             self.counters.recoveries += 1
