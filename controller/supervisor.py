@@ -289,6 +289,10 @@ class SupervisorConfig:
             and check its believed position against the bins' rims (the perceiver's
             ``calibrate``, :mod:`adaptarm.perception.calibration`); a trusted offset is
             corrected in every later frame of the episode.
+        scene_looks: Further looks, ``view_settle`` apart, at a scene that would end the
+            episode (nothing left to grasp) when its frame is not the overhead camera's: a
+            dropped overhead frame is replaced by the wrist camera's, which sees only part
+            of the table from the view pose, so an empty wrist view is not a sorted table.
     """
 
     decision_period: float = 0.04  # [s]
@@ -325,6 +329,7 @@ class SupervisorConfig:
     watch_width: int = 160  # [px]
     confirm_width: int = 640  # [px]
     check_cameras: bool = True
+    scene_looks: int = 3
 
     def __post_init__(self) -> None:
         as_bool(self.check_cameras, field="check_cameras")
@@ -374,6 +379,7 @@ class SupervisorConfig:
             as_float(getattr(self, name), field=name, lo=0.0, hi=1.0)
         for name in ("max_attempts", "success_window", "camera_width", "camera_height"):
             as_int(getattr(self, name), field=name, lo=1)
+        as_int(self.scene_looks, field="scene_looks", lo=0, hi=100)
 
 
 # --------------------------------------------------------------------------------------- records
@@ -1240,6 +1246,7 @@ class Supervisor:
         handled: list[FloatArray] = []  # perceived positions already attempted or reported
         pending: tuple[Any, BinSpec] | None = None  # released, awaiting verification
         last_look = False  # the scene was looked at again before the final reports
+        looks_again = 0  # further looks at a seemingly finished scene not seen from above
         try:
             yield from self._check_cameras()
             while True:
@@ -1307,10 +1314,23 @@ class Supervisor:
                     if problems and not last_look:
                         last_look = True  # one more look before the reports are final
                         continue
+                    if frame.camera.name != C.OVERHEAD_CAMERA and looks_again < (
+                        self.config.scene_looks
+                    ):
+                        # The episode ends here only on what the overhead camera saw.
+                        looks_again += 1
+                        self._event(
+                            "look_again",
+                            reason="no object to grasp in a frame of the " + frame.camera.name,
+                            look=looks_again,
+                        )
+                        yield from self._advance(self.config.view_settle)
+                        continue
                     for est, code, message in problems:
                         self._report(est, code, message)
                     break
                 last_look = False
+                looks_again = 0
                 # Objects whose grasp clears every neighbour first, nearest first; then the
                 # blocked ones, least blocked first: a blocked one may be free once its
                 # neighbours are sorted.

@@ -24,6 +24,7 @@ from adaptarm.api import run
 from adaptarm.benchmarks.faults import SUITE, evaluate, with_fault
 from adaptarm.controller.adaptation import ActuatorGainEstimator, GainAdaptationConfig
 from adaptarm.controller.arm import ArmController
+from adaptarm.controller.supervisor import SupervisorConfig
 from adaptarm.controller.watchdog import GuardedIk, GuardedRobot, Watchdog
 from adaptarm.errors import ConfigError, NoSolutionFound, SafeStop
 from adaptarm.runlog import read_events
@@ -385,6 +386,48 @@ def test_a_bad_frame_falls_back_to_the_other_camera():
     robot = GuardedRobot(world, wd)
     assert robot.render("wrist", 64, 48).camera.name == "wrist"  # healthy: its own camera
     world.close()
+
+
+class _WristSeesNothing(OraclePerception):
+    """Overhead frames show the truth, wrist frames nothing (they look past the objects)."""
+
+    def perceive(self, frame, q, gripper_width=0.08):
+        scene = super().perceive(frame, q, gripper_width)
+        if frame.camera.name == "overhead":
+            return scene
+        return dataclasses.replace(scene, objects=[])
+
+
+def test_an_empty_wrist_view_in_place_of_a_dropped_overhead_frame_is_looked_at_again(tmp_path):
+    """The first look's overhead frames are all dropped: the wrist camera's view stands in.
+
+    It shows no object, which is not a sorted table: the supervisor looks again
+    (``look_again``) until an overhead frame arrives, and sorts the block. With
+    ``scene_looks = 0`` the same episode ends at once, the block untouched.
+    """
+    drop = FaultSpec(kind="camera_drop", camera="overhead", start=0.0, duration=1.0)
+    scenario = dataclasses.replace(load_scenario(TINY), faults=(drop,))
+    result = run(
+        scenario, episodes=1, seed=11, out=tmp_path / "a", perception_factory=_WristSeesNothing
+    )
+    events = read_events(tmp_path / "a" / "events.jsonl")
+    again = [e for e in events if e["event"] == "look_again"]
+    assert again and again[0]["look"] == 1 and "wrist" in again[0]["reason"], again
+    assert result.episodes_detail[0].delivered == 1
+    assert result.safety_violations == 0 and result.damaged_objects == 0
+
+    result = run(
+        scenario,
+        episodes=1,
+        seed=11,
+        out=tmp_path / "b",
+        perception_factory=_WristSeesNothing,
+        supervisor_config=SupervisorConfig(scene_looks=0),
+    )
+    assert result.episodes_detail[0].delivered == 0
+    assert not [
+        e for e in read_events(tmp_path / "b" / "events.jsonl") if e["event"] == "look_again"
+    ]
 
 
 def test_isolated_depth_holes_are_filled_and_clean_frames_untouched():
