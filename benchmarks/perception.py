@@ -101,7 +101,7 @@ def _dims(cls: str, size: tuple[float, ...]) -> np.ndarray:
     return np.asarray(size, dtype=float)
 
 
-def evaluate(light: str, n: int, classifier: Classifier) -> dict[str, Any]:
+def evaluate(light: str, n: int, classifier: Classifier, mirrored: bool = False) -> dict[str, Any]:
     tp = fp = fn = 0
     shape_ok, mat_ok, pos, yaw, dims = [], [], [], [], []
     confident = confident_wrong = perceived = 0
@@ -121,12 +121,12 @@ def evaluate(light: str, n: int, classifier: Classifier) -> dict[str, Any]:
             pipelines[key] = Perception(cell, classifier=classifier)
             t0 = time.perf_counter()
             with contextlib.suppress(CannotPerceive):
-                pipelines[key].perceive(frame, Q_VIEW)
+                pipelines[key].perceive(frame, Q_VIEW, mirrored=mirrored)
             cold.append(time.perf_counter() - t0)
         perception = pipelines[key]
         t0 = time.perf_counter()
         try:
-            obs = perception.perceive(frame, Q_VIEW)
+            obs = perception.perceive(frame, Q_VIEW, mirrored=mirrored)
         except CannotPerceive:
             cannot += 1
             fn += len(objects)
@@ -207,14 +207,23 @@ def main(argv: list[str] | None = None) -> dict[str, Any]:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--scenes", type=int, default=100, help="random scenes per light")
     parser.add_argument("--json", default=None, help="also write the JSON result here")
+    parser.add_argument(
+        "--mirrored",
+        action="store_true",
+        help="classify each crop also mirrored and average (the supervisor's confirming look)",
+    )
     args = parser.parse_args(argv)
     pin_one_core()
     torch.set_num_threads(1)
     classifier = Classifier.load()
-    results = {light: evaluate(light, args.scenes, classifier) for light in ("normal", "dim")}
+    results = {
+        light: evaluate(light, args.scenes, classifier, args.mirrored)
+        for light in ("normal", "dim")
+    }
     result = {
         "benchmark": "perception",
         "scenes_per_light": args.scenes,
+        "mirrored": args.mirrored,
         **results,
         "targets": {k: list(v) for k, v in TARGETS.items()},
         "machine": machine(),

@@ -144,9 +144,20 @@ class VisionPerceiver:
 
     def perceive(self, frame: Frame, q: FloatArray, gripper_width: float = 0.08) -> Scene:
         """Detect, classify, locate and track the objects in one frame."""
+        return self._scene(frame, q, gripper_width, mirrored=False)
+
+    def inspect(self, frame: Frame, q: FloatArray, gripper_width: float = 0.08) -> Scene:
+        """As :meth:`perceive`, each crop also classified mirrored (the two answers averaged).
+
+        The supervisor's last look before it reports objects it cannot act on; twice the
+        classifier's work.
+        """
+        return self._scene(frame, q, gripper_width, mirrored=True)
+
+    def _scene(self, frame: Frame, q: FloatArray, gripper_width: float, *, mirrored: bool) -> Scene:
         frame = self._corrected(frame)
         try:
-            observation = self.perception.perceive(frame, q, gripper_width)
+            observation = self.perception.perceive(frame, q, gripper_width, mirrored=mirrored)
         except CannotPerceive as err:
             return Scene(ok=False, reason=str(err))
         objects = []

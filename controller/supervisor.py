@@ -285,14 +285,18 @@ class SupervisorConfig:
             before objects are reported (uncertain, too wide, ...), when it is wider than
             ``camera_width``: a frame that sees a metal cylinder at 320 × 240 with material
             confidence 0.57–0.77 sees it at 0.86–0.98 at 640 × 480.
+        confirm_mirrored: In that one more look, classify each object's crop also mirrored
+            and average the two answers (the perceiver's ``inspect``): seen so, a metal
+            cylinder at 0.79 reads 0.85 (benchmarks/perception.py ``--mirrored``).
         check_cameras: At the start of each episode, take a 640 × 480 frame with each camera
             and check its believed position against the bins' rims (the perceiver's
             ``calibrate``, :mod:`adaptarm.perception.calibration`); a trusted offset is
             corrected in every later frame of the episode.
         scene_looks: Further looks, ``view_settle`` apart, at a scene that would end the
-            episode (nothing left to grasp) when its frame is not the overhead camera's: a
-            dropped overhead frame is replaced by the wrist camera's, which sees only part
-            of the table from the view pose, so an empty wrist view is not a sorted table.
+            episode (nothing left to grasp) when its frame is not the overhead camera's own,
+            taken now: a dropped overhead frame is replaced by an older one or by the wrist
+            camera's, which sees only part of the table from the view pose, so an empty
+            view then is not a sorted table.
     """
 
     decision_period: float = 0.04  # [s]
@@ -328,11 +332,13 @@ class SupervisorConfig:
     watch_delay: float = 0.01  # [s]
     watch_width: int = 160  # [px]
     confirm_width: int = 640  # [px]
+    confirm_mirrored: bool = True
     check_cameras: bool = True
     scene_looks: int = 3
 
     def __post_init__(self) -> None:
         as_bool(self.check_cameras, field="check_cameras")
+        as_bool(self.confirm_mirrored, field="confirm_mirrored")
         as_bool(self.adapt_grip, field="adapt_grip")
         as_bool(self.adapt_gains, field="adapt_gains")
         as_bool(self.adapt_friction, field="adapt_friction")
@@ -659,6 +665,7 @@ class Supervisor:
         self._target: Any = None
         self._outcome = EpisodeOutcome(episode=0)
         self._next_decision = 0.0
+        self._look_time = 0.0  # when the last look (_perceive) took its frame [s]
         self._held_crush = math.inf
         #: Footprints of the objects released in each bin this episode.
         self._placed: dict[str, list[Neighbour]] = {b.name: [] for b in scenario.bins}
@@ -1014,20 +1021,26 @@ class Supervisor:
         return peak
 
     def _perceive(
-        self, camera: str = C.OVERHEAD_CAMERA, width: int | None = None
+        self, camera: str = C.OVERHEAD_CAMERA, width: int | None = None, *, careful: bool = False
     ) -> Step[tuple[Frame, Any]]:
         """Take a frame, spend the perception latency in simulated time, return the estimate.
 
         The frame is ``camera_width`` × ``camera_height``, or ``width`` × ¾ ``width`` [px].
+        ``careful``: the perceiver's ``inspect`` (each crop also classified mirrored) where
+        it has one and ``confirm_mirrored`` is on.
         """
         io = self._io
         assert io is not None
+        self._look_time = io.time
         if width is None:
             frame = io.render(camera, self.config.camera_width, self.config.camera_height)
         else:
             frame = io.render(camera, width, (3 * width) // 4)
         s = io.sensors()
-        result = self.perception.perceive(frame, s.q, s.gripper_width)
+        look = self.perception.perceive
+        if careful and self.config.confirm_mirrored:
+            look = getattr(self.perception, "inspect", look)
+        result = look(frame, s.q, s.gripper_width)
         yield from self._advance(self.config.perception_delay)
         return frame, result
 
@@ -1257,7 +1270,7 @@ class Supervisor:
                 # The look before the reports are final is taken at the full resolution.
                 wide = last_look and self.config.confirm_width > self.config.camera_width
                 frame, scene = yield from self._perceive(
-                    width=self.config.confirm_width if wide else None
+                    width=self.config.confirm_width if wide else None, careful=last_look
                 )
                 if pending is not None:
                     yield from self._verify(frame, *pending)
@@ -1314,14 +1327,16 @@ class Supervisor:
                     if problems and not last_look:
                         last_look = True  # one more look before the reports are final
                         continue
-                    if frame.camera.name != C.OVERHEAD_CAMERA and looks_again < (
-                        self.config.scene_looks
-                    ):
-                        # The episode ends here only on what the overhead camera saw.
+                    stale = frame.time < self._look_time - 1e-9
+                    if (
+                        stale or frame.camera.name != C.OVERHEAD_CAMERA
+                    ) and looks_again < self.config.scene_looks:
+                        # The episode ends here only on what the overhead camera saw now.
                         looks_again += 1
+                        seen_by = "an older frame of the " if stale else "a frame of the "
                         self._event(
                             "look_again",
-                            reason="no object to grasp in a frame of the " + frame.camera.name,
+                            reason="no object to grasp in " + seen_by + frame.camera.name,
                             look=looks_again,
                         )
                         yield from self._advance(self.config.view_settle)

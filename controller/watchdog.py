@@ -484,7 +484,16 @@ class Watchdog:
         # view of a moving arm leaves it in the picture (seen under camera_drop: the arm read
         # as tall obstacles across the transport, an object hidden by where the arm had been).
         still = good is not None and _joint_motion(q, good[1]) <= self.config.frozen_motion
-        if good is not None and still and self.clock() - good[0].time <= self.config.frame_max_age:
+        # Nor does a frame of another size: the obstacle watch's 160 × 120 frames are good
+        # frames of the overhead camera too, and one handed on for a dropped 640 × 480 look
+        # showed no object (seen under camera_drop: the episode ended on an "empty" table).
+        same_size = good is not None and good[0].rgb.shape == frame.rgb.shape
+        if (
+            good is not None
+            and still
+            and same_size
+            and self.clock() - good[0].time <= self.config.frame_max_age
+        ):
             self.counters.frame_fallbacks += 1
             self.counters.recoveries += 1
             self._emit(

@@ -213,13 +213,23 @@ class Perception:
                 valid,
             )
 
-    def perceive(self, frame: Frame, q: npt.ArrayLike, gripper_width: float = 0.08) -> Observation:
+    def perceive(
+        self,
+        frame: Frame,
+        q: npt.ArrayLike,
+        gripper_width: float = 0.08,
+        *,
+        mirrored: bool = False,
+    ) -> Observation:
         """Perceive the objects in one frame.
 
         Args:
             frame: An RGB-D frame with the camera model the robot believes.
             q: Arm joint positions (7) [rad] when the frame was taken (self-filter).
             gripper_width: Finger opening [m] (self-filter).
+            mirrored: Also classify each crop mirrored left-right and average the two
+                answers' probabilities (test-time augmentation: a class does not change in a
+                mirror, the network's errors partly do). Twice the classifier's work.
 
         Returns:
             The observation.
@@ -248,7 +258,17 @@ class Perception:
         if not seg.detections:
             return Observation(frame.time, frame.camera.name, objects, uncertain, seg, obstacles)
         crops, scalars = classifier_inputs(frame.rgb, frame.depth, frame.camera.K[0, 0], seg)
-        probs = self.classifier.predict(crops, scalars)
+        if mirrored:
+            both = self.classifier.predict(
+                np.concatenate([crops, crops[..., ::-1]]), np.concatenate([scalars, scalars])
+            )
+            n = len(crops)
+            probs = [
+                ClassProbabilities(0.5 * (a.shape + b.shape), 0.5 * (a.material + b.material))
+                for a, b in zip(both[:n], both[n:], strict=True)
+            ]
+        else:
+            probs = self.classifier.predict(crops, scalars)
         for det, p in zip(seg.detections, probs, strict=True):
             estimate = self.estimate_object(frame, det, p, light)
             (objects if estimate.confidence >= cfg.min_confidence else uncertain).append(estimate)

@@ -388,6 +388,28 @@ def test_a_bad_frame_falls_back_to_the_other_camera():
     world.close()
 
 
+def test_a_frame_of_another_size_never_stands_in_for_a_dropped_one():
+    """The last good frame replaces a dropped one only at the size asked for.
+
+    The obstacle watch's small overhead frames are good frames too; one handed on for a
+    dropped full-size look showed no object (a ``camera_drop_single`` episode ended there).
+    """
+    world = World(load_scenario(TINY), seed=0)
+    q = world.sensors().q
+    wd = Watchdog(world.limits.tau_max, clock=lambda: world.time)
+    small = world.render("overhead", 160, 120)
+    assert wd.guard_frame("overhead", lambda: small, q) is small
+    full = world.render("overhead", 640, 480)
+    dropped = dataclasses.replace(
+        full, rgb=np.zeros_like(full.rgb), depth=np.full_like(full.depth, np.nan)
+    )
+    frame = wd.guard_frame("overhead", lambda: dropped, q)
+    assert frame is not small and wd.is_bad(frame) == "W_FRAME_DROPPED"
+    assert wd.guard_frame("overhead", lambda: full, q) is full
+    assert wd.guard_frame("overhead", lambda: dropped, q) is full  # same size: it stands in
+    world.close()
+
+
 class _WristSeesNothing(OraclePerception):
     """Overhead frames show the truth, wrist frames nothing (they look past the objects)."""
 

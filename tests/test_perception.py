@@ -129,6 +129,38 @@ def test_blacked_out_frame_cannot_perceive(default_world: World, classifier: Cla
     assert info.value.reason == "too_dark"
 
 
+def test_a_mirrored_look_averages_the_crop_and_its_mirror(classifier: Classifier) -> None:
+    """``mirrored=True`` classifies each crop and its left-right mirror and averages them.
+
+    Seed 2034 of ``default`` (the object short in the 50-episode ``observation_delay_2`` and
+    ``command_delay_2`` runs): its metal cylinder reads material 0.786 in one look, under
+    ``min_confidence``; mirrored the network reads 0.92, and the averaged look acts on it.
+    """
+    with World(load_scenario("default"), seed=2034) as world:
+        world.reset(seed=2034, q=Q_VIEW)
+        frame = world.render("overhead", 640, 480)
+    perception = Perception.from_scenario(load_scenario("default"), classifier=classifier)
+    plain = perception.perceive(frame, Q_VIEW)
+    both = perception.perceive(frame, Q_VIEW, mirrored=True)
+    crops, scalars = classifier_inputs(
+        frame.rgb, frame.depth, frame.camera.K[0, 0], plain.segmentation
+    )
+    p = classifier.predict(crops, scalars)
+    q = classifier.predict(crops[..., ::-1].copy(), scalars)
+    by_det = {id(e.detection): e for e in both.all}
+    for det, a, b in zip(both.segmentation.detections, p, q, strict=True):
+        est = by_det[id(det)]
+        m = 0.5 * (a.material + b.material)
+        assert est.material == classifier.material_classes[int(np.argmax(m))]
+        assert est.material_probability == pytest.approx(float(np.max(m)), abs=1e-5)
+    metal = [e for e in plain.all if e.material == "metal" and e.shape_class == "cylinder"]
+    assert len(metal) == 1 and metal[0] in plain.uncertain
+    assert metal[0].reason == "material_uncertain"
+    seen = [e for e in both.objects if e.material == "metal" and e.shape_class == "cylinder"]
+    assert len(seen) == 1 and np.linalg.norm(seen[0].position - metal[0].position) < 1e-9
+    assert len(both.objects) == len(plain.objects) + 1
+
+
 def test_moved_object_redetected_in_one_frame(default_world: World, classifier: Classifier) -> None:
     """An object moved 9 cm between two frames is found at its new place in the next frame.
 

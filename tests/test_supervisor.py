@@ -10,6 +10,7 @@ from __future__ import annotations
 import dataclasses
 import json
 from pathlib import Path
+from types import SimpleNamespace
 
 import numpy as np
 import pytest
@@ -206,6 +207,43 @@ def test_a_push_at_the_end_of_the_approach_is_seen_by_the_wrist_camera(tmp_path)
     assert result.reaction_latency_ms["p99"] <= 100.0
     assert result.episodes_detail[0].delivered == 1
     assert result.safety_violations == 0
+
+
+class _SureOnlyWhenInspecting(OraclePerception):
+    """Every object uncertain (material) in a look; certain in a mirrored look (``inspect``)."""
+
+    def perceive(self, frame, q, gripper_width=0.08):
+        scene = super().perceive(frame, q, gripper_width)
+        unsure = [dataclasses.replace(o, confidence=0.6) for o in scene.objects]
+        return SimpleNamespace(ok=True, reason="", objects=[], uncertain=unsure, obstacles=[])
+
+    def inspect(self, frame, q, gripper_width=0.08):
+        self.inspected = getattr(self, "inspected", 0) + 1
+        return super().perceive(frame, q, gripper_width)
+
+
+def test_the_look_before_a_report_is_final_is_the_perceivers_careful_one(tmp_path):
+    """An object uncertain in the first look is looked at with ``inspect`` before it is reported.
+
+    Sure in that look, it is sorted; with ``confirm_mirrored`` off it is reported
+    ``not_perceivable`` and never attempted.
+    """
+    tiny = load_scenario(Path(__file__).parent / "scenarios" / "tiny.toml")
+    result = run(
+        tiny, episodes=1, seed=0, out=tmp_path / "a", perception_factory=_SureOnlyWhenInspecting
+    )
+    assert result.episodes_detail[0].delivered == 1 and not result.infeasible
+    result = run(
+        tiny,
+        episodes=1,
+        seed=0,
+        out=tmp_path / "b",
+        perception_factory=_SureOnlyWhenInspecting,
+        supervisor_config=SupervisorConfig(confirm_mirrored=False),
+    )
+    assert result.episodes_detail[0].delivered == 0
+    assert [r["code"] for r in result.infeasible] == ["not_perceivable"]
+    assert "confidence 0.60" in result.infeasible[0]["message"]
 
 
 def test_a_hand_landing_on_its_object_backs_up_instead_of_pressing(tmp_path):
