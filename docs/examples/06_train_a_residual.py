@@ -7,7 +7,7 @@ here it may only add squeeze force (up to 20 N), and it trains on a world where 
 box is 50 % heavier and half as grippy as the catalog says (``heavy-slippery``), so the
 supervisor's own squeeze lets it slide out. The actor starts at zero (the MPC exactly) and
 stays frozen while the critic warms up; each step holds the action for 12 decision points
-(0.48 s). 300 steps (≈ 10 episodes, about two minutes) is far too few to learn the correction —
+(0.48 s). 150 steps (≈ 5 episodes, about a minute) is far too few to learn the correction —
 the full run and its benchmark are in :doc:`/learning` — but it shows the loop, the logs and
 the curves. Finally the shipped policy (``policies/weights/residual.pt``, trained by the command
 in :doc:`/reproducing`) plays the same world once against the MPC alone.
@@ -35,11 +35,11 @@ env_config = EnvConfig(
     action=ActionConfig(max_tcp_offset=0.0, max_yaw=0.0, max_grip_force=20.0, max_speed_change=0),
 )
 cfg = TrainConfig(
-    steps=300,
+    steps=150,
     seed=0,
     gamma=0.98,
-    learning_starts=50,
-    freeze_actor_steps=100,
+    learning_starts=30,
+    freeze_actor_steps=60,
     train_freq=1,
     gradient_steps=2,
     eval_freq=10_000,  # no evaluation in so short a run
