@@ -296,7 +296,8 @@ class SupervisorConfig:
             episode (nothing left to grasp) when its frame is not the overhead camera's own,
             taken now: a dropped overhead frame is replaced by an older one or by the wrist
             camera's, which sees only part of the table from the view pose, so an empty
-            view then is not a sorted table.
+            view then is not a sorted table. As many again at a scene whose frame and its
+            immediate retry could not be used, before it is reported ``not_perceivable``.
     """
 
     decision_period: float = 0.04  # [s]
@@ -1277,6 +1278,16 @@ class Supervisor:
                     pending = None
                 if not scene.ok:
                     frame, scene = yield from self._perceive()  # one retry: a dropped frame
+                unusable = 0
+                while not scene.ok and unusable < self.config.scene_looks:
+                    # Under camera_drop every camera's frame and every retry can drop at once
+                    # (at 0.3 per frame: 0.07 % of looks): the scene is looked at again.
+                    unusable += 1
+                    self._event(
+                        "look_again", reason=f"unusable frame: {scene.reason}", look=unusable
+                    )
+                    yield from self._advance(self.config.view_settle)
+                    frame, scene = yield from self._perceive()
                 if not scene.ok:
                     self._record(Phase.RECOGNISE, False)
                     self._report_scene(scene.reason)

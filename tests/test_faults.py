@@ -452,6 +452,25 @@ def test_an_empty_wrist_view_in_place_of_a_dropped_overhead_frame_is_looked_at_a
     ]
 
 
+def test_a_look_whose_every_frame_dropped_is_taken_again_before_the_scene_is_reported(tmp_path):
+    """Every camera drops every frame for the first second: the first look and its retry fail.
+
+    The table is looked at again ``view_settle`` later (``look_again``, an unusable frame)
+    until a frame arrives, and the block is sorted; nothing is reported.
+    """
+    drop = FaultSpec(kind="camera_drop", start=0.0, duration=1.0)
+    result = run(
+        dataclasses.replace(load_scenario(TINY), faults=(drop,)),
+        episodes=1,
+        seed=11,
+        out=tmp_path,
+        perception_factory=OraclePerception,
+    )
+    again = [e for e in read_events(tmp_path / "events.jsonl") if e["event"] == "look_again"]
+    assert again and all("unusable" in e["reason"] for e in again), again
+    assert result.episodes_detail[0].delivered == 1 and not result.infeasible
+
+
 def test_isolated_depth_holes_are_filled_and_clean_frames_untouched():
     """Scattered depth holes are filled; a clean frame or a wide unseen region is untouched.
 
