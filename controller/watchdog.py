@@ -836,6 +836,14 @@ class GuardedPerception:
             return FailedScene(reason=f"camera fault ({code}): no usable frame")
         return self.perception.perceive(frame, q, gripper_width)
 
+    def inspect(self, frame: Any, q: FloatArray, gripper_width: float = 0.08) -> Any:
+        """The careful look (the perceiver's ``inspect``, or ``perceive``) of a good frame."""
+        code = self.watchdog.is_bad(frame)
+        if code is not None:
+            return FailedScene(reason=f"camera fault ({code}): no usable frame")
+        look = getattr(self.perception, "inspect", self.perception.perceive)
+        return look(frame, q, gripper_width)
+
     def verify(self, frame: Any, estimate: Any, bin_spec: Any, q: FloatArray) -> Any:
         """Verify, unless the frame is bad."""
         code = self.watchdog.is_bad(frame)

@@ -25,7 +25,7 @@ from adaptarm.benchmarks.faults import SUITE, evaluate, with_fault
 from adaptarm.controller.adaptation import ActuatorGainEstimator, GainAdaptationConfig
 from adaptarm.controller.arm import ArmController
 from adaptarm.controller.supervisor import SupervisorConfig
-from adaptarm.controller.watchdog import GuardedIk, GuardedRobot, Watchdog
+from adaptarm.controller.watchdog import GuardedIk, GuardedPerception, GuardedRobot, Watchdog
 from adaptarm.errors import ConfigError, NoSolutionFound, SafeStop
 from adaptarm.runlog import read_events
 from adaptarm.sim.faults import FaultInjector, FaultSpec, SensorFaults
@@ -469,6 +469,34 @@ def test_a_look_whose_every_frame_dropped_is_taken_again_before_the_scene_is_rep
     again = [e for e in read_events(tmp_path / "events.jsonl") if e["event"] == "look_again"]
     assert again and all("unusable" in e["reason"] for e in again), again
     assert result.episodes_detail[0].delivered == 1 and not result.infeasible
+
+
+def test_the_careful_look_refuses_a_bad_frame_like_any_look():
+    """``GuardedPerception.inspect`` refuses a frame the watchdog rejected, as ``perceive`` does.
+
+    A good frame goes to the perceiver's ``inspect``, or to its ``perceive`` if it has none.
+    """
+    world = World(load_scenario(TINY), seed=0)
+    q = world.sensors().q
+    wd = Watchdog(world.limits.tau_max, clock=lambda: world.time)
+    good = world.render("overhead", 64, 48)
+    dropped = dataclasses.replace(
+        good, rgb=np.zeros_like(good.rgb), depth=np.full_like(good.depth, np.nan)
+    )
+    bad = wd.guard_frame("overhead", lambda: dropped, q)
+    assert wd.is_bad(bad) == "W_FRAME_DROPPED"
+    calls = []
+    careful = SimpleNamespace(
+        perceive=lambda *a: calls.append("perceive"), inspect=lambda *a: calls.append("inspect")
+    )
+    plain = SimpleNamespace(perceive=lambda *a: calls.append("perceive"))
+    for inner in (careful, plain):
+        guarded = GuardedPerception(inner, wd)
+        scene = guarded.inspect(bad, q)
+        assert not scene.ok and "W_FRAME_DROPPED" in scene.reason
+        guarded.inspect(good, q)
+    assert calls == ["inspect", "perceive"]
+    world.close()
 
 
 def test_isolated_depth_holes_are_filled_and_clean_frames_untouched():
