@@ -831,17 +831,19 @@ class GuardedPerception:
 
     def perceive(self, frame: Any, q: FloatArray, gripper_width: float = 0.08) -> Any:
         """Perceive, unless the frame is bad."""
-        code = self.watchdog.is_bad(frame)
-        if code is not None:
-            return FailedScene(reason=f"camera fault ({code}): no usable frame")
-        return self.perception.perceive(frame, q, gripper_width)
+        return self._look(self.perception.perceive, frame, q, gripper_width)
 
     def inspect(self, frame: Any, q: FloatArray, gripper_width: float = 0.08) -> Any:
         """The careful look (the perceiver's ``inspect``, or ``perceive``) of a good frame."""
+        look = getattr(self.perception, "inspect", self.perception.perceive)
+        return self._look(look, frame, q, gripper_width)
+
+    def _look(
+        self, look: Callable[..., Any], frame: Any, q: FloatArray, gripper_width: float
+    ) -> Any:
         code = self.watchdog.is_bad(frame)
         if code is not None:
             return FailedScene(reason=f"camera fault ({code}): no usable frame")
-        look = getattr(self.perception, "inspect", self.perception.perceive)
         return look(frame, q, gripper_width)
 
     def verify(self, frame: Any, estimate: Any, bin_spec: Any, q: FloatArray) -> Any:
