@@ -95,8 +95,7 @@ demo: sysdeps links
 
 test: sysdeps links
 	$(run_lint)
-	$(run_pytest)
-	$(run_docs)
+	$(run_pytest_and_docs)
 
 # --- pieces -------------------------------------------------------------------------------------
 
@@ -131,6 +130,24 @@ endef
 define run_docs
 $(BIN)/sphinx-build -W --keep-going -q -b html docs $(DOCS_OUT)
 @echo "Docs: $(CURDIR)/$(DOCS_OUT)/index.html"
+endef
+
+# `make test` builds the docs (one process, most of it the gallery's examples) while pytest
+# runs, so the two cores stay busy through the test files' uneven tail: 18.3 → ~14 min in all
+# on the 2-core machine. Sphinx's output is held in a file and printed after pytest's; both
+# must pass. Ctrl-C stops both.
+define run_pytest_and_docs
+@docs_log=$$(mktemp); \
+$(BIN)/sphinx-build -W --keep-going -q -b html docs $(DOCS_OUT) >"$$docs_log" 2>&1 & docs_pid=$$!; \
+trap 'kill $$docs_pid 2>/dev/null; rm -f "$$docs_log"' INT TERM; \
+echo "sphinx-build -W (the docs and their examples) runs beside pytest; its output follows pytest's"; \
+rc=0; $(BIN)/pytest -n $(PYTEST_WORKERS) --dist loadfile || rc=$$?; \
+[ $$rc -ne 5 ] || echo "error: pytest collected no tests" >&2; \
+docs_rc=0; wait $$docs_pid || docs_rc=$$?; \
+cat "$$docs_log"; rm -f "$$docs_log"; \
+if [ $$docs_rc -eq 0 ]; then echo "Docs: $(CURDIR)/$(DOCS_OUT)/index.html"; \
+else echo "error: the docs build failed (exit $$docs_rc)" >&2; fi; \
+[ $$rc -eq 0 ] && [ $$docs_rc -eq 0 ]
 endef
 
 docs-serve:

@@ -320,7 +320,9 @@ def test_mpc_reaches_random_poses_in_mujoco():
     """In MuJoCo the MPC brings the TCP to 50 seeded reachable poses within 2 mm and 1°.
 
     On the way no joint position, velocity, torque or torque-rate limit is exceeded, nothing is
-    clipped by the simulator, and the controller never falls back to holding.
+    clipped by the simulator, and the controller never falls back to holding. A reach ends after
+    2 s, or once the arm has stood within the tolerance, all joints slower than 0.01 rad/s, for
+    0.2 s on end (most reaches settle in about 1 s, and holding on proves nothing more).
     """
     world = World(load_scenario("default"), seed=0)
     arm = ArmController(world.timestep)
@@ -334,7 +336,8 @@ def test_mpc_reaches_random_poses_in_mujoco():
         target, _ = _target_near(arm.mpc, rng, s.q)
         arm.set_target(target)
         tau_prev = None
-        for _ in range(2000):
+        settled = 0
+        for step in range(2000):
             s = world.sensors()
             tau = arm.step(world.time, s.q, s.v, s.gripper_width)
             assert np.all(s.q >= limits.q_min) and np.all(s.q <= limits.q_max)
@@ -345,6 +348,13 @@ def test_mpc_reaches_random_poses_in_mujoco():
                 assert np.all(rate <= limits.dtau_max + 1e-6)
             tau_prev = tau
             world.step(tau)
+            if step % 10 == 9:
+                e = arm.mpc.pose_error(world.sensors().q, target)
+                still = np.max(np.abs(world.sensors().v)) < 0.01
+                near = np.linalg.norm(e[:3]) <= 0.002 and np.linalg.norm(e[3:]) <= np.radians(1)
+                settled = settled + 10 if still and near else 0
+                if settled >= 200:
+                    break
         e = arm.mpc.pose_error(world.sensors().q, target)
         worst_p = max(worst_p, float(np.linalg.norm(e[:3])))
         worst_r = max(worst_r, float(np.linalg.norm(e[3:])))

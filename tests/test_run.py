@@ -1,4 +1,4 @@
-"""End to end with the camera: one default episode, perception in the loop, graded by truth."""
+"""End to end with the cameras: one default episode, perception in the loop, graded by truth."""
 
 from __future__ import annotations
 
@@ -7,23 +7,64 @@ import json
 import pytest
 
 from adaptarm.api import run
+from adaptarm.runlog import read_events
+
+METRIC_KEYS = {
+    "episodes",
+    "success_rate",
+    "phases",
+    "infeasible",
+    "damaged_objects",
+    "dropped_objects",
+    "safety_violations",
+    "reaction_latency_ms",
+    "real_time_factor",
+    "wall_time_s",
+}
 
 
-def test_default_episode_with_camera_perception(tmp_path):
-    """With the real perception most objects reach their bins, safely.
+@pytest.fixture(scope="module")
+def default_run(tmp_path_factory):
+    """One seeded ``default`` episode, cameras and perception in the loop (about two minutes)."""
+    out = tmp_path_factory.mktemp("default_run")
+    return run("default", episodes=1, seed=0, out=out), out
 
-    Nothing is crushed or dropped, no limit is violated, and the run's files are written.
+
+def test_default_episode_sorts_every_object_safely(default_run):
+    """All six objects reach their bins: nothing crushed or dropped, no limit broken.
+
+    The robot sees the table only through its cameras; the simulator's truth only grades.
     """
-    result = run("default", episodes=1, seed=0, out=tmp_path)
+    result, _ = default_run
     record = result.episodes_detail[0]
-    assert record.error is None
-    assert record.delivered >= 4, result.infeasible
+    assert record.error is None and not record.timed_out
+    assert record.delivered == record.objects == 6, result.infeasible
     assert result.damaged_objects == 0
     assert result.dropped_objects == 0
     assert result.safety_violations == 0, result.safety_by_kind
-    metrics = json.loads((tmp_path / "metrics.json").read_text())
+    for phase in ("grasp", "transport", "delivery"):
+        assert result.phases[phase].successes >= 6
+
+
+def test_run_writes_config_events_metrics_and_report(default_run):
+    """The output folder holds config.toml, events.jsonl, metrics.json and report.html + plots."""
+    _, out = default_run
+    metrics = json.loads((out / "metrics.json").read_text())
+    assert set(metrics) >= METRIC_KEYS
+    assert set(metrics["phases"]) == {"grasp", "transport", "delivery"}
+    assert set(metrics["reaction_latency_ms"]) == {"p50", "p99"}
     assert metrics["episodes"] == 1
-    assert (tmp_path / "report.html").exists()
+    assert metrics["real_time_factor"] > 0
+    config = (out / "config.toml").read_text()
+    assert "[run]" in config and 'name = "default"' in config
+    events = read_events(out / "events.jsonl")
+    kinds = {e["event"] for e in events}
+    assert {"episode_start", "phase", "grasped", "verified", "episode_end", "graded"} <= kinds
+    assert all("t" in e for e in events)
+    html = (out / "report.html").read_text()
+    for png in ("phases.png", "episodes.png", "latency.png", "grip.png", "margins.png"):
+        assert png in html
+        assert (out / png).stat().st_size > 5000  # a real plot, not an empty canvas
 
 
 @pytest.mark.expensive  # two camera episodes (~20 s); run resume itself is in test_resume.py

@@ -1,14 +1,13 @@
-"""The closed loop: four phases sort the objects, bad tasks are reported, the run writes its files.
+"""The closed loop's behaviours: bad tasks reported, re-analysis, reactions to pushes.
 
 These tests drive the supervisor with ground-truth perception (tests/oracle.py), so a failure
-here is the controller's; the camera pipeline is tested in test_perception.py and end to end in
-test_run.py.
+here is the controller's; the camera pipeline is tested in test_perception.py, and a whole
+``default`` episode with the cameras, its files and its metrics in test_run.py.
 """
 
 from __future__ import annotations
 
 import dataclasses
-import json
 from pathlib import Path
 from types import SimpleNamespace
 
@@ -24,27 +23,8 @@ from adaptarm.runlog import read_events
 from adaptarm.sim.scenario import load_scenario, scenario_from_dict
 from adaptarm.sim.world import World
 
-METRIC_KEYS = {
-    "episodes",
-    "success_rate",
-    "phases",
-    "infeasible",
-    "damaged_objects",
-    "dropped_objects",
-    "safety_violations",
-    "reaction_latency_ms",
-    "real_time_factor",
-    "wall_time_s",
-}
 #: When the hand is over the single wood block of the push tests, fingers down [s].
 PUSH_UNDER_HAND = 3.0
-
-
-@pytest.fixture(scope="module")
-def default_run(tmp_path_factory):
-    out = tmp_path_factory.mktemp("default_run")
-    result = run("default", episodes=1, seed=3, out=out, perception_factory=OraclePerception)
-    return result, out
 
 
 @pytest.fixture(scope="module")
@@ -52,19 +32,6 @@ def infeasible_run(tmp_path_factory):
     out = tmp_path_factory.mktemp("infeasible_run")
     result = run("infeasible", episodes=1, seed=0, out=out, perception_factory=OraclePerception)
     return result, out
-
-
-def test_default_episode_sorts_every_object_safely(default_run):
-    """One default episode delivers all six objects: nothing crushed or dropped, no limit broken."""
-    result, _ = default_run
-    record = result.episodes_detail[0]
-    assert record.error is None and not record.timed_out
-    assert record.delivered == record.objects == 6
-    assert result.damaged_objects == 0
-    assert result.dropped_objects == 0
-    assert result.safety_violations == 0, result.safety_by_kind
-    for phase in ("grasp", "transport", "delivery"):
-        assert result.phases[phase].successes >= 6
 
 
 def test_infeasible_objects_are_reported_not_attempted(infeasible_run):
@@ -82,27 +49,6 @@ def test_infeasible_objects_are_reported_not_attempted(infeasible_run):
     events = read_events(out / "events.jsonl")
     grasped = [e for e in events if e["event"] == "phase" and e.get("phase") == "grasp"]
     assert len(grasped) == 3
-
-
-def test_run_writes_config_events_metrics_and_report(default_run):
-    """The output folder holds config.toml, events.jsonl, metrics.json and report.html + plots."""
-    _, out = default_run
-    metrics = json.loads((out / "metrics.json").read_text())
-    assert set(metrics) >= METRIC_KEYS
-    assert set(metrics["phases"]) == {"grasp", "transport", "delivery"}
-    assert set(metrics["reaction_latency_ms"]) == {"p50", "p99"}
-    assert metrics["episodes"] == 1
-    assert metrics["real_time_factor"] > 0
-    config = (out / "config.toml").read_text()
-    assert "[run]" in config and 'name = "default"' in config
-    events = read_events(out / "events.jsonl")
-    kinds = {e["event"] for e in events}
-    assert {"episode_start", "phase", "grasped", "verified", "episode_end", "graded"} <= kinds
-    assert all("t" in e for e in events)
-    html = (out / "report.html").read_text()
-    for png in ("phases.png", "episodes.png", "latency.png", "grip.png", "margins.png"):
-        assert png in html
-        assert (out / png).stat().st_size > 5000  # a real plot, not an empty canvas
 
 
 def test_threshold_rule_triggers_reanalysis():
