@@ -94,8 +94,7 @@ demo: sysdeps links
 	@echo "Demo report: $(CURDIR)/runs/demo/report.html"
 
 test: sysdeps links
-	$(run_lint)
-	$(run_pytest_and_docs)
+	$(run_checks)
 
 # --- pieces -------------------------------------------------------------------------------------
 
@@ -124,7 +123,7 @@ endef
 # module's fixtures are built once: on the 2-core machine 18.5 → 10.5 min.
 PYTEST_WORKERS ?= 2
 define run_pytest
-@$(BIN)/pytest -n $(PYTEST_WORKERS) --dist loadfile || { rc=$$?; [ $$rc -ne 5 ] || echo "error: pytest collected no tests" >&2; exit $$rc; }
+@$(BIN)/pytest -n $(PYTEST_WORKERS) --dist loadfile --no-loadscope-reorder || { rc=$$?; [ $$rc -ne 5 ] || echo "error: pytest collected no tests" >&2; exit $$rc; }
 endef
 
 define run_docs
@@ -132,19 +131,23 @@ $(BIN)/sphinx-build -W --keep-going -q -b html docs $(DOCS_OUT)
 @echo "Docs: $(CURDIR)/$(DOCS_OUT)/index.html"
 endef
 
-# `make test` builds the docs (one process, most of it the gallery's examples) while pytest
-# runs, so the two cores stay busy through the test files' uneven tail: 18.3 → ~14 min in all
-# on the 2-core machine. Sphinx's output is held in a file and printed after pytest's; both
-# must pass. Ctrl-C stops both.
-define run_pytest_and_docs
+# `make test` builds the docs (one process, most of it the gallery's examples) while the
+# linters and then pytest run, so both cores stay busy through mypy and through the test files'
+# uneven tail: 18.3 → ~13.5 min in all on the 2-core machine. Sphinx's output is held in a file
+# and printed after pytest's; everything must pass. A linter's failure, or Ctrl-C, stops the
+# docs build too.
+define run_checks
 @docs_log=$$(mktemp); \
 $(BIN)/sphinx-build -W --keep-going -q -b html docs $(DOCS_OUT) >"$$docs_log" 2>&1 & docs_pid=$$!; \
-trap 'kill $$docs_pid 2>/dev/null; rm -f "$$docs_log"' INT TERM; \
-echo "sphinx-build -W (the docs and their examples) runs beside pytest; its output follows pytest's"; \
-rc=0; $(BIN)/pytest -n $(PYTEST_WORKERS) --dist loadfile || rc=$$?; \
+trap 'kill $$docs_pid 2>/dev/null || true; rm -f "$$docs_log"' EXIT; \
+echo "sphinx-build -W (the docs and their examples) runs beside the linters and pytest"; \
+echo "$(BIN)/ruff check ." && $(BIN)/ruff check .; \
+echo "$(BIN)/ruff format --check ." && $(BIN)/ruff format --check .; \
+echo "$(BIN)/mypy" && $(BIN)/mypy | $(REAL_PATHS); \
+rc=0; $(BIN)/pytest -n $(PYTEST_WORKERS) --dist loadfile --no-loadscope-reorder || rc=$$?; \
 [ $$rc -ne 5 ] || echo "error: pytest collected no tests" >&2; \
 docs_rc=0; wait $$docs_pid || docs_rc=$$?; \
-cat "$$docs_log"; rm -f "$$docs_log"; \
+cat "$$docs_log"; \
 if [ $$docs_rc -eq 0 ]; then echo "Docs: $(CURDIR)/$(DOCS_OUT)/index.html"; \
 else echo "error: the docs build failed (exit $$docs_rc)" >&2; fi; \
 [ $$rc -eq 0 ] && [ $$docs_rc -eq 0 ]

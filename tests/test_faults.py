@@ -529,7 +529,8 @@ def test_the_suite_resumes_where_it_stopped(tmp_path, capsys):
     """``benchmarks/faults.py --resume`` adds episodes to a fault's run without replaying any."""
     from adaptarm.benchmarks.faults import main
 
-    args = ["--scenario", str(TINY), "--faults", "ft_noise", "--perception", "oracle"]
+    brief = Path(__file__).parent / "scenarios" / "brief.toml"  # tiny, 5 s an episode
+    args = ["--scenario", str(brief), "--faults", "ft_noise", "--perception", "oracle"]
     args += ["--out", str(tmp_path)]
     first = main([*args, "--episodes", "1"])
     assert first["results"]["ft_noise"]["episodes"] == 1

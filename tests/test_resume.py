@@ -1,7 +1,8 @@
 """Nothing lost: a run killed with SIGKILL leaves valid files and is resumed without repeats.
 
-The run is a subprocess on the one-object scenario ``tests/scenarios/tiny.toml`` with the
-ground-truth perception (tests/oracle.py), so that the test takes well under a minute.
+The run is a subprocess on ``tests/scenarios/brief.toml`` (the one-object cell, 5 s an
+episode) with the ground-truth perception (tests/oracle.py), so that the test takes well under a
+minute: resume is about episodes, not deliveries.
 """
 
 from __future__ import annotations
@@ -25,7 +26,7 @@ from adaptarm.errors import ConfigError
 from adaptarm.runlog import read_events
 
 TESTS = Path(__file__).parent
-TINY = TESTS / "scenarios" / "tiny.toml"
+BRIEF = TESTS / "scenarios" / "brief.toml"
 
 _CHILD = textwrap.dedent(
     """
@@ -50,16 +51,19 @@ def _lines(path: Path) -> list[dict]:
 def killed_run(tmp_path_factory):
     """A 3-episode run killed with SIGKILL in the middle of its second episode."""
     out = tmp_path_factory.mktemp("killed")
-    code = _CHILD.format(tests=str(TESTS), scenario=str(TINY), out=str(out))
+    code = _CHILD.format(tests=str(TESTS), scenario=str(BRIEF), out=str(out))
     proc = subprocess.Popen([sys.executable, "-c", code], stderr=subprocess.PIPE)
-    records = out / "episodes.jsonl"
+    events = out / "events.jsonl"
     deadline = time.monotonic() + 300
     while time.monotonic() < deadline and proc.poll() is None:
-        if records.exists() and records.read_text(encoding="utf-8").count("\n") >= 1:
+        # killed half a second after episode 1 has started (the last line may be half-written)
+        text = events.read_text(encoding="utf-8") if events.exists() else ""
+        done = text[: text.rfind("\n") + 1].splitlines()
+        if any(json.loads(line).get("episode") == 1 for line in done):
+            time.sleep(0.5)
             break
-        time.sleep(0.2)
+        time.sleep(0.05)
     assert proc.poll() is None, proc.stderr.read().decode() if proc.stderr else ""
-    time.sleep(3.0)  # into episode 1
     os.kill(proc.pid, signal.SIGKILL)
     proc.wait(timeout=30)
     assert proc.returncode == -signal.SIGKILL
@@ -83,7 +87,7 @@ def test_resume_with_other_settings_is_refused(killed_run):
     before = (killed_run / "events.jsonl").read_bytes()
     with pytest.raises(ConfigError, match=r"run\.seed.*7"):
         run(
-            TINY,
+            BRIEF,
             episodes=3,
             seed=8,
             out=killed_run,
@@ -113,7 +117,7 @@ def test_resume_plays_each_missing_episode_once(killed_run):
     first = _lines(out / "episodes.jsonl")[0]
     played = []
     result = run(
-        TINY,
+        BRIEF,
         episodes=3,
         seed=7,
         out=out,
@@ -159,7 +163,7 @@ def test_an_archived_run_is_restored_and_resumed(killed_run, tmp_path):
     ).read_bytes()
     played = []
     result = run(
-        TINY,
+        BRIEF,
         episodes=3,
         seed=7,
         out=tmp_path / "run",
