@@ -138,6 +138,29 @@ def test_actuator_degraded_is_compensated(episode):
     assert min(onset["gains"]) < 1.0 - 0.15
 
 
+def test_the_push_on_a_held_object_ends_when_the_pads_leave_it():
+    """``object_push`` pushes an object only while a pad touches it.
+
+    Not through the grader's hysteresis after the hand opened: a released foam ball was thrown
+    into the bin's wall.
+    """
+    world = World(load_scenario(TINY), seed=0)
+    faulty = SensorFaults(world, FaultInjector((FaultSpec(kind="object_push", magnitude=2.0),)))
+    faulty.reset(seed=0)
+    body = world.index.object_bodies[0]
+    flags = world._flags[0]
+    flags.held, flags.free_steps = True, 0  # in the hand: a pad touched it at the last step
+    world._any_held = True
+    tau = world.data.qfrc_bias[world._arm_dof].copy()
+    faulty.step(tau)
+    assert world.data.xfrc_applied[body, 1] == 2.0
+    assert flags.held and flags.free_steps == 1  # no pad on it in this world: released
+    faulty.step(tau)
+    assert flags.held  # still "held" for the grader (LOSE_STEPS), but no longer pushed
+    assert world.data.xfrc_applied[body, 1] == 0.0
+    world.close()
+
+
 def test_safe_hold_stops_the_arm():
     """A safe stop holds the arm: joint speeds after the hold are ≈ 0 (< 0.05 rad/s)."""
     world = World(load_scenario(TINY), seed=0)
