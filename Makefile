@@ -112,23 +112,33 @@ docs: sysdeps links
 # messages back into the real source paths.
 REAL_PATHS = $(BIN)/python -I -c $$'import os, sys\nfor line in sys.stdin:\n    path, sep, rest = line.partition(":")\n    if sep and os.path.islink(path):\n        line = os.path.relpath(os.path.realpath(path)) + sep + rest\n    sys.stdout.write(line)'
 
+# Each check's command, shared by its own target and by `make test`.
+RUFF_CHECK = $(BIN)/ruff check .
+RUFF_FORMAT = $(BIN)/ruff format --check .
+MYPY = $(BIN)/mypy | $(REAL_PATHS)
+# The test files are shared out to PYTEST_WORKERS processes (pytest-xdist), each file whole in
+# one of them and in the order tests/conftest.py gives (slowest first), so a module's fixtures
+# are built once: on the 2-core machine 18.5 → 10.5 min.
+PYTEST_WORKERS ?= 2
+PYTEST = $(BIN)/pytest -n $(PYTEST_WORKERS) --dist loadfile --no-loadscope-reorder
+# pytest exits 5 when it collected no test: that is a failure here too.
+NO_TESTS = [ $$rc -ne 5 ] || echo "error: pytest collected no tests" >&2
+SPHINX = $(BIN)/sphinx-build -W --keep-going -q -b html docs $(DOCS_OUT)
+DOCS_DONE = echo "Docs: $(CURDIR)/$(DOCS_OUT)/index.html"
+
 define run_lint
-$(BIN)/ruff check .
-$(BIN)/ruff format --check .
-$(BIN)/mypy | $(REAL_PATHS)
+$(RUFF_CHECK)
+$(RUFF_FORMAT)
+$(MYPY)
 endef
 
-# pytest exits 5 when it collected no test: that is a failure here too. The test files are
-# shared out to PYTEST_WORKERS processes (pytest-xdist), each file whole in one of them, so a
-# module's fixtures are built once: on the 2-core machine 18.5 → 10.5 min.
-PYTEST_WORKERS ?= 2
 define run_pytest
-@$(BIN)/pytest -n $(PYTEST_WORKERS) --dist loadfile --no-loadscope-reorder || { rc=$$?; [ $$rc -ne 5 ] || echo "error: pytest collected no tests" >&2; exit $$rc; }
+@$(PYTEST) || { rc=$$?; $(NO_TESTS); exit $$rc; }
 endef
 
 define run_docs
-$(BIN)/sphinx-build -W --keep-going -q -b html docs $(DOCS_OUT)
-@echo "Docs: $(CURDIR)/$(DOCS_OUT)/index.html"
+$(SPHINX)
+@$(DOCS_DONE)
 endef
 
 # `make test` runs ruff first (seconds), then the docs build (one process, most of it the
@@ -137,21 +147,21 @@ endef
 # Sphinx is held in files and printed after pytest's; everything must pass. A ruff failure, or
 # Ctrl-C, stops the others too.
 define run_checks
-@docs_log=$$(mktemp); \
-$(BIN)/sphinx-build -W --keep-going -q -b html docs $(DOCS_OUT) >"$$docs_log" 2>&1 & docs_pid=$$!; \
-trap 'kill $$docs_pid $${mypy_pid:-} 2>/dev/null || true; rm -f "$$docs_log" "$$docs_log.mypy"' EXIT; \
+@logs=$$(mktemp -d); \
+$(SPHINX) >"$$logs/docs" 2>&1 & docs_pid=$$!; \
+trap 'kill $$docs_pid $${mypy_pid:-} 2>/dev/null || true; rm -rf "$$logs"' EXIT; \
 echo "sphinx-build -W (the docs and their examples) runs beside the linters and pytest"; \
-echo "$(BIN)/ruff check ." && $(BIN)/ruff check .; \
-echo "$(BIN)/ruff format --check ." && $(BIN)/ruff format --check .; \
-{ $(BIN)/mypy 2>&1 | $(REAL_PATHS); } >"$$docs_log.mypy" & mypy_pid=$$!; \
+echo "$(RUFF_CHECK)" && $(RUFF_CHECK); \
+echo "$(RUFF_FORMAT)" && $(RUFF_FORMAT); \
+{ $(MYPY); } >"$$logs/mypy" 2>&1 & mypy_pid=$$!; \
 echo "mypy runs beside pytest; its output follows pytest's"; \
-rc=0; $(BIN)/pytest -n $(PYTEST_WORKERS) --dist loadfile --no-loadscope-reorder || rc=$$?; \
-[ $$rc -ne 5 ] || echo "error: pytest collected no tests" >&2; \
+rc=0; $(PYTEST) || rc=$$?; \
+$(NO_TESTS); \
 mypy_rc=0; wait $$mypy_pid || mypy_rc=$$?; \
-echo "$(BIN)/mypy"; cat "$$docs_log.mypy"; \
+echo "$(BIN)/mypy"; cat "$$logs/mypy"; \
 docs_rc=0; wait $$docs_pid || docs_rc=$$?; \
-cat "$$docs_log"; \
-if [ $$docs_rc -eq 0 ]; then echo "Docs: $(CURDIR)/$(DOCS_OUT)/index.html"; \
+cat "$$logs/docs"; \
+if [ $$docs_rc -eq 0 ]; then $(DOCS_DONE); \
 else echo "error: the docs build failed (exit $$docs_rc)" >&2; fi; \
 [ $$rc -eq 0 ] && [ $$mypy_rc -eq 0 ] && [ $$docs_rc -eq 0 ]
 endef

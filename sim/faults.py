@@ -461,8 +461,7 @@ class SensorFaults:
             # Sideways, in the world's +y: someone bumps the carried object, only while a pad
             # touches it. `held` outlasts the pads by LOSE_STEPS (the grader's hysteresis): a
             # push through that window threw a released 10 g foam ball at 200 m/s² into the
-            # bin's wall and wedged it under the palm (14 N against its 8 N limit), an injector
-            # artefact counted as the robot's crush in every `object_push` episode of session 13.
+            # bin's wall and wedged it under the palm (14 N against its 8 N limit).
             if push is not None and flags.held and flags.free_steps == 0:
                 w.data.xfrc_applied[body, 1] = push.spec.param(_MAG)
                 push.hits += 1

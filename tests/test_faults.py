@@ -34,6 +34,7 @@ from adaptarm.sim.scenario import load_scenario
 from adaptarm.sim.world import World
 
 TINY = Path(__file__).parent / "scenarios" / "tiny.toml"
+BRIEF = Path(__file__).parent / "scenarios" / "brief.toml"  # tiny, 5 s an episode
 
 #: (suite name, the detection codes of which one must appear, or None). The fast subset first.
 FAST = [
@@ -552,8 +553,7 @@ def test_the_suite_resumes_where_it_stopped(tmp_path, capsys):
     """``benchmarks/faults.py --resume`` adds episodes to a fault's run without replaying any."""
     from adaptarm.benchmarks.faults import main
 
-    brief = Path(__file__).parent / "scenarios" / "brief.toml"  # tiny, 5 s an episode
-    args = ["--scenario", str(brief), "--faults", "ft_noise", "--perception", "oracle"]
+    args = ["--scenario", str(BRIEF), "--faults", "ft_noise", "--perception", "oracle"]
     args += ["--out", str(tmp_path)]
     first = main([*args, "--episodes", "1"])
     assert first["results"]["ft_noise"]["episodes"] == 1

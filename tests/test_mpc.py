@@ -349,8 +349,9 @@ def test_mpc_reaches_random_poses_in_mujoco():
             tau_prev = tau
             world.step(tau)
             if step % 10 == 9:
-                e = arm.mpc.pose_error(world.sensors().q, target)
-                still = np.max(np.abs(world.sensors().v)) < 0.01
+                now = world.sensors()
+                e = arm.mpc.pose_error(now.q, target)
+                still = np.max(np.abs(now.v)) < 0.01
                 near = np.linalg.norm(e[:3]) <= 0.002 and np.linalg.norm(e[3:]) <= np.radians(1)
                 settled = settled + 10 if still and near else 0
                 if settled >= 200:
