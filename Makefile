@@ -123,7 +123,11 @@ PYTEST_WORKERS ?= 2
 PYTEST = $(BIN)/pytest -n $(PYTEST_WORKERS) --dist loadfile --no-loadscope-reorder
 # pytest exits 5 when it collected no test: that is a failure here too.
 NO_TESTS = [ $$rc -ne 5 ] || echo "error: pytest collected no tests" >&2
-SPHINX = $(BIN)/sphinx-build -W --keep-going -q -b html docs $(DOCS_OUT)
+# The gallery's examples write their runs with tempfile.mkdtemp (for the reader to open); in a
+# build they go to a folder of the build's own, emptied by each build, not to /tmp.
+DOCS_TMP := docs/_build/tmp
+SPHINX = rm -rf $(DOCS_TMP) && mkdir -p $(DOCS_TMP) && \
+	TMPDIR=$(CURDIR)/$(DOCS_TMP) $(BIN)/sphinx-build -W --keep-going -q -b html docs $(DOCS_OUT)
 DOCS_DONE = echo "Docs: $(CURDIR)/$(DOCS_OUT)/index.html"
 
 define run_lint

@@ -176,6 +176,21 @@ class VisionPerceiver:
             ok=True, objects=objects, uncertain=uncertain, obstacles=list(observation.obstacles)
         )
 
+    def objects_in_bins(
+        self, frame: Frame, q: FloatArray, gripper_width: float = 0.08
+    ) -> list[Percept]:
+        """Every object ``frame`` shows inside a bin (none from an unusable frame).
+
+        The placement check's segmentation of the bins' inner volumes
+        (:meth:`~adaptarm.perception.verify.PlacementVerifier.objects_in_bins`); the table's
+        detection leaves the bins out. The percepts carry no track (ids -200, -201, ...).
+        """
+        try:
+            found = self.verifier.objects_in_bins(self._corrected(frame), q, gripper_width)
+        except CannotPerceive:
+            return []
+        return [self._percept(-200 - i, est) for i, (_, est, _) in enumerate(found)]
+
     def verify(self, frame: Frame, estimate: Any, bin_spec: BinSpec, q: FloatArray) -> Verdict:
         """Whether the object picked as ``estimate`` lies in ``bin_spec``, upright, undamaged."""
         picked = estimate.estimate if isinstance(estimate, Percept) else estimate

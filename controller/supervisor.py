@@ -43,7 +43,7 @@ import numpy as np
 import numpy.typing as npt
 import pinocchio as pin
 
-from adaptarm._schema import as_bool, as_float, as_int
+from adaptarm._schema import as_bool, as_float, as_int, as_str
 from adaptarm.controller.adaptation import (
     FrictionAdaptationConfig,
     GainAdaptationConfig,
@@ -120,6 +120,9 @@ LOST_RADIUS = 0.12
 #: Largest distance [m] of a class-uncertain wrist detection from the tracked target for it to
 #: be the target (see ``Supervisor._tracked``); neighbours' centres are ≥ 4 cm away.
 WRIST_MATCH = 0.02
+
+#: The values of ``SupervisorConfig.look_in_bins``.
+LOOK_IN_BINS = ("never", "after_loss", "always")
 
 
 # --------------------------------------------------------------------------------------- inputs
@@ -298,6 +301,14 @@ class SupervisorConfig:
             camera's, which sees only part of the table from the view pose, so an empty
             view then is not a sorted table. As many again at a scene whose frame and its
             immediate retry could not be used, before it is reported ``not_perceivable``.
+        look_in_bins: When the overhead look also searches the bins for objects that do not
+            belong there (the perceiver's ``objects_in_bins``, one more segmentation of the
+            frame): ``"after_loss"`` once an object was lost on its way to a bin, or a
+            delivery failed its check, this episode (it may lie in another bin), ``"always"``,
+            or ``"never"``. What that look sees counts for the place search too. An
+            object found in a bin that does not take its class, which the robot did not put
+            there (:func:`foreign_objects`), is picked out of that bin and sorted, or reported
+            ``no_path`` when no top grasp's open fingers clear the bin's walls.
     """
 
     decision_period: float = 0.04  # [s]
@@ -336,8 +347,10 @@ class SupervisorConfig:
     confirm_mirrored: bool = True
     check_cameras: bool = True
     scene_looks: int = 3
+    look_in_bins: str = "after_loss"
 
     def __post_init__(self) -> None:
+        as_str(self.look_in_bins, field="look_in_bins", choices=LOOK_IN_BINS)
         as_bool(self.check_cameras, field="check_cameras")
         as_bool(self.confirm_mirrored, field="confirm_mirrored")
         as_bool(self.adapt_grip, field="adapt_grip")
@@ -563,6 +576,77 @@ def neighbour_of(est: Any) -> Neighbour:
     )
 
 
+def bin_walls(b: BinSpec) -> list[Neighbour]:
+    """A bin's four walls as neighbours: what the open fingers must clear to pick from it."""
+    walls = []
+    for axis in (0, 1):
+        for sign in (-1.0, 1.0):
+            centre = np.array([b.position[0], b.position[1], 0.5 * b.size[2]])
+            centre[axis] += sign * 0.5 * (b.size[axis] - b.wall)
+            half = [0.5 * b.size[0], 0.5 * b.size[1]]
+            half[axis] = 0.5 * b.wall
+            walls.append(
+                Neighbour(
+                    position=centre,
+                    radius=math.hypot(*half),
+                    top=float(b.size[2]),
+                    half_extents=(half[0], half[1]),
+                )
+            )
+    return walls
+
+
+def in_bin(est: Any, b: BinSpec) -> bool:
+    """Whether an estimate's centre lies over a bin's footprint."""
+    p = np.asarray(est.position)
+    return bool(
+        abs(p[0] - b.position[0]) < 0.5 * b.size[0] and abs(p[1] - b.position[1]) < 0.5 * b.size[1]
+    )
+
+
+def foreign_objects(
+    found: list[Any],
+    bins: Any,
+    placed: dict[str, list[tuple[Any, Neighbour]]],
+    min_confidence: float = 0.0,
+) -> list[Any]:
+    """Objects seen in a bin that does not take their class, which the robot did not put there.
+
+    An object dropped on the way into a wrong bin, for instance (seen in ``object_push``: a
+    plastic box pushed out of the hand fell into ``bin_metal``). ``found``: what a look into
+    the bins saw. Each object placed in a bin this episode (``placed[bin]``: its estimate
+    when grasped and where it was released) claims the seen object of the same form nearest
+    to where it was released, or else the nearest one at all: an object of the robot's own
+    that the camera now sees with another class (a bin's walls shade it) stays where it is.
+    Of the rest, those seen with at least ``min_confidence`` whose class the bin does not
+    take and whose footprint stays 1 cm clear of every placed one's are returned: a part of
+    an object of the robot's own seen as an object of its own (a sphere's highlight cut off)
+    is not to be grasped.
+    """
+    out = []
+    for b in bins:
+        seen = [e for e in found if in_bin(e, b)]
+        for est, footprint in placed.get(b.name, []):
+            if not seen:
+                break
+            where = np.asarray(footprint.position)[:2]
+
+            def claim(e: Any, est: Any = est, where: FloatArray = where) -> tuple[bool, float]:
+                gap = float(np.linalg.norm(np.asarray(e.position)[:2] - where))
+                return (not _same_form(e, est), gap)
+
+            seen.remove(min(seen, key=claim))
+        ours = [footprint for _, footprint in placed.get(b.name, [])]
+        out += [
+            e
+            for e in seen
+            if e.confidence >= min_confidence
+            and e.material not in b.accepts
+            and all(footprint_gap(neighbour_of(e), f) >= 0.01 for f in ours)
+        ]
+    return out
+
+
 def _same_form(a: Any, b: Any) -> bool:
     """Whether two estimates could be one object: shape, lying, dimensions (30 % or 1 cm)."""
     if a.shape != b.shape or bool(a.lying) != bool(b.lying) or len(a.size) != len(b.size):
@@ -670,6 +754,12 @@ class Supervisor:
         self._held_crush = math.inf
         #: Footprints of the objects released in each bin this episode.
         self._placed: dict[str, list[Neighbour]] = {b.name: [] for b in scenario.bins}
+        # what was placed where this episode: (its estimate when grasped, where it was released)
+        self._placed_objects: dict[str, list[tuple[Any, Neighbour]]] = {
+            b.name: [] for b in scenario.bins
+        }
+        # an object left the hand in transport, or a delivery failed its check, this episode
+        self._search_bins = False
         #: Footprints of the objects the last overhead frame saw in each bin.
         self._bin_seen: dict[str, list[Neighbour]] = {}
         self._last_place = np.eye(4)
@@ -1126,8 +1216,14 @@ class Supervisor:
     def _aim_at(self, scene: Any, est: Any) -> None:
         """Make ``est`` the target, seen in ``scene`` (an overhead look) with its neighbours."""
         self._target = est
-        self._neighbours = neighbours_of(scene, est)
+        self._neighbours = self._neighbours_around(scene, est)
         self._other_tracks = _other_tracks(scene, est)
+
+    def _neighbours_around(self, scene: Any, est: Any) -> list[Neighbour]:
+        """What the fingers must clear to grasp ``est``: the other objects and a bin's walls."""
+        held_in = self._bin_of(est)
+        walls = bin_walls(held_in) if held_in is not None else []
+        return neighbours_of(scene, est) + walls
 
     def _plan_grasp(self, est: Any, q_now: FloatArray, alternative: bool = False) -> Grasp:
         """The grasp whose open fingers clear the other perceived objects best.
@@ -1242,6 +1338,8 @@ class Supervisor:
         self._held_crush = math.inf
         self._next_decision = io.time
         self._placed = {b.name: [] for b in self.scenario.bins}
+        self._placed_objects = {b.name: [] for b in self.scenario.bins}
+        self._search_bins = False
         self._bin_seen = {}
         limit = self.config.episode_time or self.scenario.sim.episode_time
         self._deadline = io.time + limit
@@ -1300,11 +1398,17 @@ class Supervisor:
                     if held_in is not None:
                         self._bin_seen.setdefault(held_in.name, []).append(neighbour_of(est))
                 q_now = io.sensors().q
+                # An object in a bin that does not take it, put there by something else than
+                # the robot, is to be sorted too (picked out of that bin).
+                foreign = self._foreign_in_bins(frame)
 
-                def fresh(est: Any) -> bool:
-                    return not self._in_bin(est) and not any(
+                def unhandled(est: Any) -> bool:
+                    return not any(
                         np.linalg.norm(np.asarray(est.position)[:2] - p[:2]) < 0.03 for p in handled
                     )
+
+                def fresh(est: Any) -> bool:
+                    return not self._in_bin(est) and unhandled(est)
 
                 # Reports wait until nothing else can be done: in clutter an object that is
                 # uncertain, or looks too wide (two touching objects seen as one), is often
@@ -1325,13 +1429,20 @@ class Supervisor:
                         )
                     )
                 candidates = []
-                for est in filter(fresh, scene.objects):
-                    self._neighbours = neighbours_of(scene, est)
+                for est in [*filter(fresh, scene.objects), *filter(unhandled, foreign)]:
+                    self._neighbours = self._neighbours_around(scene, est)
                     problem = self._feasibility(est, q_now)
                     if problem is not None:
                         problems.append((est, *problem))
                         continue
-                    clear = finger_clearance(self._plan_grasp(est, q_now), self._neighbours)
+                    grasp = self._plan_grasp(est, q_now)
+                    clear = finger_clearance(grasp, self._neighbours)
+                    held_in = self._bin_of(est)
+                    if held_in is not None:
+                        walls = finger_clearance(grasp, bin_walls(held_in))
+                        if walls < 0.0:  # a wall stays where it is: this grasp never clears
+                            problems.append((est, "no_path", self._walled_in(est, held_in, walls)))
+                            continue
                     distance = float(np.linalg.norm(np.asarray(est.position)[:2]))
                     candidates.append((clear < 0.0, -clear if clear < 0.0 else distance, est))
                 if not candidates:
@@ -1361,6 +1472,9 @@ class Supervisor:
                 # blocked ones, least blocked first: a blocked one may be free once its
                 # neighbours are sorted.
                 est = min(candidates, key=lambda c: (c[0], c[1]))[2]
+                held_in = self._bin_of(est)
+                if held_in is not None:
+                    self._event("foreign_object", object=_label(est), bin=held_in.name)
                 self._aim_at(scene, est)
                 handled.append(np.asarray(est.position))
                 released = yield from self._handle(est)
@@ -1380,14 +1494,38 @@ class Supervisor:
 
     def _bin_of(self, est: Any) -> BinSpec | None:
         """The bin whose footprint an estimate lies in, if any."""
-        p = np.asarray(est.position)
-        for b in self.scenario.bins:
-            if (
-                abs(p[0] - b.position[0]) < 0.5 * b.size[0]
-                and abs(p[1] - b.position[1]) < 0.5 * b.size[1]
-            ):
-                return b
-        return None
+        return next((b for b in self.scenario.bins if in_bin(est, b)), None)
+
+    def _foreign_in_bins(self, frame: Frame) -> list[Any]:
+        """What an overhead ``frame`` shows in bins that do not take it, not put there by us.
+
+        See ``SupervisorConfig.look_in_bins``; nothing without the perceiver's
+        ``objects_in_bins``.
+        """
+        io = self._io
+        assert io is not None
+        mode = self.config.look_in_bins
+        look = getattr(self.perception, "objects_in_bins", None)
+        if look is None or mode == "never" or frame.camera.name != C.OVERHEAD_CAMERA:
+            return []
+        if mode == "after_loss" and not self._search_bins:
+            return []
+        s = io.sensors()
+        found = look(frame, s.q, s.gripper_width)
+        for est in found:
+            held_in = self._bin_of(est)
+            if held_in is not None:  # what to clear when placing there
+                self._bin_seen.setdefault(held_in.name, []).append(neighbour_of(est))
+        return foreign_objects(
+            found, self.scenario.bins, self._placed_objects, self.config.min_confidence
+        )
+
+    def _walled_in(self, est: Any, held_in: BinSpec, gap: float) -> str:
+        return (
+            f"{_label(est)}: lies in {held_in.name}, which does not take {est.material}, and "
+            f"no top grasp's open fingers clear the bin's walls (by {-gap * 1e3:.0f} mm too "
+            "little); not attempted"
+        )
 
     def _in_bin(self, est: Any) -> bool:
         """Whether an estimate lies inside a bin's footprint (already sorted)."""
@@ -1428,6 +1566,7 @@ class Supervisor:
                 break
         self._record(Phase.DELIVERY, ok)
         (self._outcome.delivered if ok else self._outcome.failed).append(_label(est))
+        self._search_bins |= not ok  # not where it was put: it may lie in another bin
         detail = str(getattr(verdict, "reason", ""))
         self._event("verified", ok=ok, bin=bin_spec.name, detail=detail, looks=attempt + 1)
 
@@ -1489,7 +1628,9 @@ class Supervisor:
                 return None
             self._enter(Phase.DELIVERY, object=label, bin=bin_spec.name)
             yield from self._release()
-            self._placed[bin_spec.name].append(self._released_footprint(est, grasp))
+            footprint = self._released_footprint(est, grasp)
+            self._placed[bin_spec.name].append(footprint)
+            self._placed_objects[bin_spec.name].append((est, footprint))
             return est, bin_spec
         self._outcome.failed.append(label)
         return None
@@ -2159,6 +2300,7 @@ class Supervisor:
             s = io.sensors()
             if s.gripper_width < 0.003:
                 self._event("object_lost", stage="transport")
+                self._search_bins = True
                 return False
             if not raised and s.fingers_valid and self._slipping(s):
                 # Slip: squeeze twice as hard (at least 5 N more), within the crush and hand

@@ -124,7 +124,7 @@ class OnlineResidual:
 
     def __init__(self, policy: ResidualPolicy, config: OnlineConfig | None = None) -> None:
         from stable_baselines3 import SAC
-        from stable_baselines3.common.logger import configure
+        from stable_baselines3.common.logger import Logger
 
         self.config = cfg = config or OnlineConfig()
         self.base = policy
@@ -146,7 +146,8 @@ class OnlineResidual:
             device="cpu",
             verbose=0,
         )
-        self.model.set_logger(configure(None, []))  # SAC.train records its losses there
+        # SAC.train records its losses there; configure() would make an empty folder in /tmp.
+        self.model.set_logger(Logger(folder=None, output_formats=[]))
         actor = self.model.actor
         missing = actor.load_state_dict(policy.actor_state(), strict=False).missing_keys
         if any(not k.startswith("log_std.") for k in missing):

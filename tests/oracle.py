@@ -7,7 +7,7 @@ controller test fails only for the controller's own reasons.
 from __future__ import annotations
 
 import contextlib
-from collections.abc import Iterator
+from collections.abc import Callable, Iterator
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -67,11 +67,20 @@ class OraclePerception:
 
         An object dropped back onto the table is seen again, as a camera would see it.
         """
+        return OracleScene(objects=self._seen(lambda state: state.bin is None))
+
+    def objects_in_bins(
+        self, frame: Any, q: np.ndarray, gripper_width: float = 0.08
+    ) -> list[OracleEstimate]:
+        """Every object at rest in a bin (as the cameras' look into the bins sees it)."""
+        return self._seen(lambda state: state.bin is not None)
+
+    def _seen(self, where: Callable[[Any], bool]) -> list[OracleEstimate]:
         objects = []
         for k, (state, spec) in enumerate(
             zip(self.world.truth(), self.world.active_scenario.objects, strict=True)
         ):
-            if state.bin is not None or state.held or state.position[2] < -0.05:
+            if state.held or state.position[2] < -0.05 or not where(state):
                 continue
             R = Rotation.from_quat(state.quat[[1, 2, 3, 0]])
             if spec.shape == Shape.CYLINDER and spec.lying:
@@ -90,7 +99,7 @@ class OraclePerception:
                     size=tuple(spec.size),
                 )
             )
-        return OracleScene(objects=objects)
+        return objects
 
     def verify(self, frame: Any, estimate: Any, bin_spec: Any, q: np.ndarray) -> OracleVerdict:
         """In that bin, at rest (truth's bin needs rest) and undamaged."""
@@ -106,15 +115,18 @@ def supervised_episode(
     *,
     bias: tuple[float, float, float] = (0.0, 0.0, 0.0),
     seed: int = 0,
+    setup: Callable[[World], None] | None = None,
 ) -> Iterator[tuple[Supervisor, list[dict], World]]:
     """Play one episode of a supervisor with oracle perception; yields (supervisor, events, world).
 
-    The world stays open inside the ``with`` block (for asserts on its truth) and is closed
-    after it.
+    ``setup`` changes the world after its reset (moves an object, say). The world stays open
+    inside the ``with`` block (for asserts on its truth) and is closed after it.
     """
     world = World(scenario, seed=seed)
     try:
         world.reset(seed=seed, episode=0)
+        if setup is not None:
+            setup(world)
         events: list[dict] = []
         sup = Supervisor(
             scenario,

@@ -334,6 +334,46 @@ def test_placement_verification(classifier: Classifier) -> None:
         assert check.in_right_bin and not check.upright and not check.ok
 
 
+def test_a_look_into_the_bins_finds_an_object_that_fell_into_the_wrong_one(
+    classifier: Classifier,
+) -> None:
+    """The plastic box in ``bin_metal`` beside a metal cylinder the robot put there.
+
+    The table's detection leaves the bins out; the perceiver's look into them finds both, in
+    their classes, and the box (only) is foreign (where the box fell in a ``default`` episode
+    under ``object_push``).
+    """
+    from adaptarm.controller.perceiver import VisionPerceiver
+    from adaptarm.controller.supervisor import foreign_objects, neighbour_of
+
+    scenario = load_scenario("default")
+    with World(scenario, seed=0) as world:
+        world.reset(seed=0, q=Q_VIEW, randomize=False)
+        bins = {b.name: b for b in scenario.bins}
+        floor = bins["bin_metal"].wall
+        names = [o.name for o in scenario.objects]
+        box, cylinder = names.index("plastic_box"), names.index("metal_cylinder")
+        quarter = np.array([math.cos(math.pi / 4), 0.0, 0.0, math.sin(math.pi / 4)])
+        _move(world, box, (0.31, 0.557), z=floor + 0.03, quat=quarter)
+        _move(world, cylinder, (0.313, 0.443), z=floor + 0.04)
+        perceiver = VisionPerceiver(
+            scenario, perception=Perception.from_scenario(scenario, classifier=classifier)
+        )
+        frame = world.render("overhead", 320, 240)
+        table = perceiver.perceive(frame, Q_VIEW)
+        assert all(bins["bin_metal"].position[1] - o.position[1] > 0.1 for o in table.objects)
+        found = perceiver.objects_in_bins(frame, Q_VIEW)
+        truth = world.truth()
+        by_material = {o.material: o for o in found}
+        assert set(by_material) == {"plastic", "metal"}, [(o.material, o.position) for o in found]
+        for material, k in (("plastic", box), ("metal", cylinder)):
+            error = np.linalg.norm(by_material[material].position[:2] - truth[k].position[:2])
+            assert error < 0.01, (material, error)
+        placed_cylinder = by_material["metal"]
+        placed = {"bin_metal": [(placed_cylinder, neighbour_of(placed_cylinder))]}
+        assert foreign_objects(found, scenario.bins, placed, 0.6) == [by_material["plastic"]]
+
+
 def test_configs_reject_bad_values() -> None:
     """Config objects name the bad field and the allowed range."""
     with pytest.raises(ConfigError, match="min_height must be positive"):

@@ -411,3 +411,109 @@ def test_a_neighbour_tracked_when_the_target_was_chosen_is_never_the_target():
     assert sup._nearest(Scene(ok=True, objects=[a, b]), a, 0.15) is a
     moved = dataclasses.replace(b, track_id=9)
     assert sup._nearest(Scene(ok=True, objects=[moved]), a, 0.15) is moved
+
+
+def _wood_block_in_bin_metal(offset: tuple[float, float]):
+    """``tiny`` with a second bin (``bin_metal``), and a setup that puts the block in it."""
+    data = load_scenario(Path(__file__).parent / "scenarios" / "tiny.toml").to_dict()
+    data["bins"].append({"name": "bin_metal", "position": [0.35, 0.5], "accepts": ["metal"]})
+    scenario = scenario_from_dict(data)
+    metal = scenario.bins[1]
+
+    def setup(world: World) -> None:
+        import mujoco
+
+        adr = world.index.object_qpos[0]
+        x, y = metal.position[0] + offset[0], metal.position[1] + offset[1]
+        world.data.qpos[adr : adr + 3] = (x, y, metal.wall + 0.025)
+        world.data.qpos[adr + 3 : adr + 7] = (1.0, 0.0, 0.0, 0.0)
+        mujoco.mj_forward(world.model, world.data)
+
+    return scenario, setup
+
+
+def test_an_object_in_a_bin_that_does_not_take_it_is_picked_out_and_sorted():
+    """A wood block in ``bin_metal`` is foreign there: grasped between the walls and sorted.
+
+    The robot did not put it there and the bin does not take wood (in a ``default`` episode
+    under ``object_push``, a plastic box pushed out of the hand fell into ``bin_metal``).
+    """
+    scenario, setup = _wood_block_in_bin_metal((0.0, 0.0))
+    config = SupervisorConfig(episode_time=25.0, look_in_bins="always")
+    with supervised_episode(scenario, config, setup=setup) as (sup, events, world):
+        foreign = [e for e in events if e["event"] == "foreign_object"]
+        assert foreign and foreign[0]["bin"] == "bin_metal", [e["event"] for e in events]
+        state = world.truth()[0]
+        assert state.bin == "bin_wood" and not state.damaged, state
+        assert sup.safety.report.total == 0, sup.safety.report.counts
+        # once sorted, the block is the robot's own: it is not taken out again
+        assert len(foreign) == 1
+        end = next(e for e in events if e["event"] == "episode_end")
+        assert end["delivered"] == 1 and end["reports"] == 0, end
+
+
+def test_an_object_wedged_in_a_corner_of_the_wrong_bin_is_reported_not_attempted():
+    """Against two walls no top grasp's open fingers clear the bin: ``no_path``, no attempt."""
+    scenario, setup = _wood_block_in_bin_metal((0.066, 0.066))
+    config = SupervisorConfig(episode_time=10.0, look_in_bins="always")
+    with supervised_episode(scenario, config, setup=setup) as (_, events, world):
+        reports = [e for e in events if e["event"] == "infeasible"]
+        assert [r["code"] for r in reports] == ["no_path"], reports
+        assert "bin_metal" in reports[0]["message"] and "walls" in reports[0]["message"]
+        assert not [e for e in events if e["event"] == "phase" and e["phase"] == "grasp"]
+        assert world.truth()[0].bin == "bin_metal"
+
+
+def test_by_default_the_bins_are_searched_only_after_an_object_was_lost_on_its_way():
+    """``look_in_bins="after_loss"``: nothing was lost, so the bins are not looked into."""
+    scenario, setup = _wood_block_in_bin_metal((0.0, 0.0))
+    config = SupervisorConfig(episode_time=10.0)
+    assert config.look_in_bins == "after_loss"
+    with supervised_episode(scenario, config, setup=setup) as (_, events, world):
+        assert not [e for e in events if e["event"] in ("foreign_object", "infeasible")]
+        assert world.truth()[0].bin == "bin_metal"
+    with pytest.raises(ConfigError, match="look_in_bins"):
+        SupervisorConfig(look_in_bins="sometimes")
+
+
+def test_what_the_robot_placed_is_never_foreign_whatever_class_it_is_seen_with():
+    """An object of the robot's own, seen in its bin with another class, stays there.
+
+    An extra one of a class that bin does not take, lying elsewhere in it, is foreign.
+    """
+    from oracle import OracleEstimate
+
+    from adaptarm.controller.supervisor import foreign_objects, neighbour_of
+    from adaptarm.models.catalog import Shape
+
+    scenario = load_scenario("default")
+    fragile = next(b for b in scenario.bins if b.name == "bin_fragile")
+    centre = np.array([*fragile.position, 0.04])
+
+    def seen(material, shape, size, dx, confidence=1.0):
+        return OracleEstimate(
+            track_id=-1,
+            shape=shape,
+            material=material,
+            lying=False,
+            position=centre + np.array([dx, 0.0, 0.0]),
+            yaw=0.0,
+            size=size,
+            confidence=confidence,
+        )
+
+    placed_glass = seen("glass", Shape.SPHERE, (0.03,), 0.0)
+    # seen now 2 cm from where it was released, as plastic (a wrong class)
+    glass_now = seen("plastic", Shape.SPHERE, (0.031,), 0.02)
+    box = seen("wood", Shape.BOX, (0.05, 0.04, 0.04), -0.068)  # 13 mm from the sphere
+    placed = {"bin_fragile": [(placed_glass, neighbour_of(placed_glass))]}
+    assert foreign_objects([glass_now, box], scenario.bins, placed) == [box]
+    # The box nearer to where the glass sphere was released: the sphere's form still claims
+    # the sphere, and the box, over the sphere's footprint, is taken for a part of it.
+    near_box = dataclasses.replace(box, position=centre + np.array([0.005, 0.0, 0.0]))
+    assert foreign_objects([glass_now, near_box], scenario.bins, placed) == []
+    # Nothing placed: both are foreign (neither glass nor foam).
+    assert foreign_objects([glass_now, box], scenario.bins, {}) == [glass_now, box]
+    # One seen less surely than min_confidence is not acted on.
+    unsure = dataclasses.replace(box, confidence=0.5)
+    assert foreign_objects([glass_now, unsure], scenario.bins, placed, 0.6) == []
