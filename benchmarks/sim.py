@@ -74,6 +74,11 @@ def main(argv: list[str] | None = None) -> dict[str, Any]:
             key = f"{camera}_{width}x{height}"
             render = functools.partial(world.render, camera, width, height)
             frames[key] = time_calls(render, repeats=args.frames, warmup=3)
+    # The obstacle watch's frame: depth only (render(..., rgb=False)).
+    depth_only = functools.partial(world.render, C.OVERHEAD_CAMERA, 160, 120, rgb=False)
+    frames[f"{C.OVERHEAD_CAMERA}_160x120_depth_only"] = time_calls(
+        depth_only, repeats=args.frames, warmup=3
+    )
     world.close()
 
     result = {
@@ -99,7 +104,9 @@ def main(argv: list[str] | None = None) -> dict[str, Any]:
             ["  time per step", f"{rate['step_us_median']:.1f}", f"{rate['step_us_p99']:.1f}", "µs"]
         )
     for key, t in frames.items():
-        rows.append([f"RGB-D frame {key}", f"{t['median_ms']:.1f}", f"{t['p99_ms']:.1f}", "ms"])
+        kind = "depth frame" if key.endswith("_depth_only") else "RGB-D frame"
+        label = f"{kind} {key.removesuffix('_depth_only')}"
+        rows.append([label, f"{t['median_ms']:.1f}", f"{t['p99_ms']:.1f}", "ms"])
     print_report("Simulation speed (one core)", result, rows)
     return result
 

@@ -95,7 +95,7 @@ def run_demo(scenario: Scenario, out: Path, *, seed: int = 0, speed: float = 0.4
         for camera in C.CAMERAS:
             frame = world.render(camera, 640, 480)
             file = out / f"{camera}.png"
-            cv2.imwrite(str(file), cv2.cvtColor(frame.rgb, cv2.COLOR_RGB2BGR))
+            cv2.imwrite(str(file), cv2.cvtColor(frame.colour(), cv2.COLOR_RGB2BGR))
             images.append(str(file))
             depth = np.nan_to_num(frame.depth, nan=float(np.nanmax(frame.depth)))
             depth_u8 = cv2.normalize(depth, None, 0, 255, cv2.NORM_MINMAX).astype(np.uint8)

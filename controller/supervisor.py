@@ -222,7 +222,7 @@ class RobotIO(Protocol):
         """Current sensor readings."""
         ...
 
-    def render(self, camera: str, width: int, height: int) -> Frame:
+    def render(self, camera: str, width: int, height: int, *, rgb: bool = True) -> Frame:
         """An RGB-D frame."""
         ...
 
@@ -1013,7 +1013,7 @@ class Supervisor:
             return
         self._next_watch = io.time + cfg.watch_period
         w = cfg.watch_width
-        frame = io.render(C.OVERHEAD_CAMERA, w, (3 * w) // 4)
+        frame = io.render(C.OVERHEAD_CAMERA, w, (3 * w) // 4, rgb=False)  # the watch reads depth
         if frame.time < io.time - 1e-9:
             # The watchdog's last good frame, handed on for a dropped one: it shows the arm
             # where it was, and the self-filter at today's configuration would leave the moved

@@ -419,8 +419,8 @@ class Watchdog:
     # ------------------------------------------------------------------ frames
     def frame_problem(self, camera: str, frame: Any, q: FloatArray) -> str | None:
         """Why a frame cannot be used (a detection code), or None."""
-        rgb = frame.rgb
-        mean = float(rgb.mean()) if rgb.size else 0.0
+        rgb = frame.rgb  # None: a depth-only frame, which has no colour to be black
+        mean = float(rgb.mean()) if rgb is not None and rgb.size else 0.0
         depth_seen = bool(np.any(np.isfinite(frame.depth)))
         if mean < self.config.black_level and not depth_seen:
             return "W_FRAME_DROPPED"
@@ -431,9 +431,9 @@ class Watchdog:
                 return "W_FRAME_FROZEN"
             moved = _joint_motion(q, q_last)
             moving = camera == "wrist" and moved > self.config.frozen_motion
-            if moving and np.array_equal(rgb, last.rgb):
+            if moving and rgb is not None and np.array_equal(rgb, last.rgb):
                 return "W_FRAME_FROZEN"
-        if mean < self.config.black_level:
+        if rgb is not None and mean < self.config.black_level:
             return "W_FRAME_BLACK"
         return None
 
@@ -484,10 +484,15 @@ class Watchdog:
         # view of a moving arm leaves it in the picture (seen under camera_drop: the arm read
         # as tall obstacles across the transport, an object hidden by where the arm had been).
         still = good is not None and _joint_motion(q, good[1]) <= self.config.frozen_motion
-        # Nor does a frame of another size: the obstacle watch's 160 × 120 frames are good
-        # frames of the overhead camera too, and one handed on for a dropped 640 × 480 look
-        # showed no object (seen under camera_drop: the episode ended on an "empty" table).
-        same_size = good is not None and good[0].rgb.shape == frame.rgb.shape
+        # Nor does a frame of another size or kind: the obstacle watch's 160 × 120 depth-only
+        # frames are good frames of the overhead camera too, and one handed on for a dropped
+        # 640 × 480 look showed no object (seen under camera_drop: the episode ended on an
+        # "empty" table).
+        same_size = (
+            good is not None
+            and good[0].depth.shape == frame.depth.shape
+            and (good[0].rgb is None) == (frame.rgb is None)
+        )
         if (
             good is not None
             and still
@@ -771,16 +776,16 @@ class GuardedRobot:
         self._checked = (counters, steps, out)
         return out
 
-    def render(self, camera: str, width: int = 640, height: int = 480) -> Any:
-        """A checked frame (or a fallback)."""
+    def render(self, camera: str, width: int = 640, height: int = 480, *, rgb: bool = True) -> Any:
+        """A checked frame (or a fallback); ``rgb=False``: depth only (World.render)."""
         q = self.robot.sensors().q
         others = [c for c in CAMERAS if c != camera]
         other = None
         if len(others) == 1 and camera in CAMERAS:
             name = others[0]
-            other = (name, lambda: self.robot.render(name, width, height))
+            other = (name, lambda: self.robot.render(name, width, height, rgb=rgb))
         return self.watchdog.guard_frame(
-            camera, lambda: self.robot.render(camera, width, height), q, other
+            camera, lambda: self.robot.render(camera, width, height, rgb=rgb), q, other
         )
 
     def step(self, tau: npt.ArrayLike, gripper: Any = None, n: int = 1) -> None:

@@ -899,7 +899,7 @@ class _Recorder:
             import cv2
 
             frame = self.world.render("overhead", 640, 480)
-            self._writer.write(cv2.cvtColor(frame.rgb, cv2.COLOR_RGB2BGR))
+            self._writer.write(cv2.cvtColor(frame.colour(), cv2.COLOR_RGB2BGR))
         if self.viewer is not None and self.viewer.is_running():
             self.viewer.sync()
 

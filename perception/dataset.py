@@ -411,10 +411,12 @@ def render_examples(seed: int, *, lighting: LightingSpec | None = None, views: i
             truth = world.segmentation("overhead", 640, 480)
             if rng.random() < 0.5:  # colour jitter: a per-channel gain (white balance)
                 gain = rng.uniform(0.9, 1.1, 3)
-                rgb = np.clip(frame.rgb.astype(np.float32) * gain, 0, 255).astype(np.uint8)
+                rgb = np.clip(frame.colour() * gain, 0, 255).astype(np.uint8)
                 frame = dataclasses.replace(frame, rgb=rgb)
             seg = detector.detect(frame, RayGrid(frame.camera), Q_VIEW)
-            crops, scalars = classifier_inputs(frame.rgb, frame.depth, frame.camera.K[0, 0], seg)
+            crops, scalars = classifier_inputs(
+                frame.colour(), frame.depth, frame.camera.K[0, 0], seg
+            )
             matches = match_detections(seg.labels, truth, len(scenario.objects))
             objects = world.active_scenario.objects
             idx = np.array([m.detection for m in matches], dtype=np.int64)

@@ -196,6 +196,11 @@ class Perception:
     def check_frame(self, frame: Frame) -> None:
         """Raise :class:`CannotPerceive` if the frame is unusable (dropout, no depth)."""
         cfg = self.config
+        if frame.rgb is None:
+            raise CannotPerceive(
+                "no_colour",
+                f"camera {frame.camera.name!r} frame is depth-only: perception needs its colour",
+            )
         brightness = float(frame.rgb[::4, ::4].mean())
         if brightness < cfg.min_image_brightness:
             raise CannotPerceive(
@@ -257,7 +262,7 @@ class Perception:
             seg = dataclasses.replace(seg, detections=rest)
         if not seg.detections:
             return Observation(frame.time, frame.camera.name, objects, uncertain, seg, obstacles)
-        crops, scalars = classifier_inputs(frame.rgb, frame.depth, frame.camera.K[0, 0], seg)
+        crops, scalars = classifier_inputs(frame.colour(), frame.depth, frame.camera.K[0, 0], seg)
         if mirrored:
             both = self.classifier.predict(
                 np.concatenate([crops, crops[..., ::-1]]), np.concatenate([scalars, scalars])

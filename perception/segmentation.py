@@ -197,8 +197,9 @@ class Detector:
         drop, blocking = self._static_filter(depth, rays, cand, q, gripper_width)
         occluder |= blocking
         cand &= ~drop
-        table_rgb = self._table_colour(frame.rgb, heights, cand, occluder)
-        labels = self._split(frame.rgb, heights, cand)
+        rgb = frame.colour()
+        table_rgb = self._table_colour(rgb, heights, cand, occluder)
+        labels = self._split(rgb, heights, cand)
         n = int(labels.max())
         detections: list[Detection] = []
         if n:

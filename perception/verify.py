@@ -156,7 +156,9 @@ class PlacementVerifier:
                 continue
             labels = np.asarray(lab, dtype=np.int32)
             seg = Segmentation(dets, rel, table.table_rgb, table.valid_fraction, labels)
-            crops, scalars = classifier_inputs(frame.rgb, frame.depth, frame.camera.K[0, 0], seg)
+            crops, scalars = classifier_inputs(
+                frame.colour(), frame.depth, frame.camera.K[0, 0], seg
+            )
             for det, probs in zip(dets, p.classifier.predict(crops, scalars), strict=True):
                 est = p.estimate_object(frame, _lowered(det, b.floor), probs)
                 est = replace(est, position=est.position + np.array([0.0, 0.0, b.floor]))

@@ -353,7 +353,7 @@ class SensorFaults:
     def __init__(self, world: Any, injector: FaultInjector) -> None:
         self.world = world
         self.injector = injector
-        self._frames: dict[str, Any] = {}  # last frame delivered per camera
+        self._frames: dict[tuple[str, bool], Any] = {}  # last frame per camera and kind
         self._readings: deque[Any] = deque(maxlen=101)
         self._commands: deque[FloatArray] = deque(maxlen=101)
 
@@ -537,26 +537,32 @@ class SensorFaults:
             changes["proximity"] = proximity
         return replace(s, **changes) if changes else s
 
-    def render(self, camera: str = C.OVERHEAD_CAMERA, width: int = 640, height: int = 480) -> Any:
-        """A camera frame with the camera faults in force applied."""
+    def render(
+        self,
+        camera: str = C.OVERHEAD_CAMERA,
+        width: int = 640,
+        height: int = 480,
+        *,
+        rgb: bool = True,
+    ) -> Any:
+        """A camera frame with the camera faults in force applied (``rgb``: see World.render)."""
         inj = self.injector
         self._update()
-        frame = self.world.render(camera, width, height)
+        frame = self.world.render(camera, width, height, rgb=rgb)
         st = inj.active("camera_freeze")
-        if st is not None and _camera_hit(st, camera) and camera in self._frames:
+        if st is not None and _camera_hit(st, camera) and (camera, rgb) in self._frames:
             st.hits += 1
-            return self._frames[camera]
+            return self._frames[camera, rgb]  # a frozen stream repeats its last frame
         st = inj.active("camera_drop")
         if st is not None and _camera_hit(st, camera) and inj.rng.random() < st.spec.param(_P):
             st.hits += 1
             # Nothing arrived: the driver hands over an empty (black, depthless) frame.
-            return replace(
-                frame, rgb=np.zeros_like(frame.rgb), depth=np.full_like(frame.depth, np.nan)
-            )
+            black = None if frame.rgb is None else np.zeros_like(frame.rgb)
+            return replace(frame, rgb=black, depth=np.full_like(frame.depth, np.nan))
         st = inj.active("camera_black")
         if st is not None and _camera_hit(st, camera):
             st.hits += 1
-            return replace(frame, rgb=np.zeros_like(frame.rgb))
+            return frame if frame.rgb is None else replace(frame, rgb=np.zeros_like(frame.rgb))
         depth = frame.depth
         st = inj.active("depth_noise")
         if st is not None:
@@ -570,7 +576,7 @@ class SensorFaults:
             st.hits += 1
         if depth is not frame.depth:
             frame = replace(frame, depth=depth)
-        self._frames[camera] = frame
+        self._frames[camera, rgb] = frame
         return frame
 
 

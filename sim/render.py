@@ -67,15 +67,30 @@ class Frame:
 
     Attributes:
         time: Simulation time of the exposure [s].
-        rgb: (H, W, 3) uint8 colour image.
+        rgb: (H, W, 3) uint8 colour image; None for a depth-only frame (``render(...,
+            rgb=False)``: the obstacle watch reads depth only, and the colour pass is two thirds
+            of a frame's rendering).
         depth: (H, W) float32 depth along the optical axis [m]; NaN where nothing was seen.
         camera: The camera model the robot believes (intrinsics and extrinsics).
     """
 
     time: float
-    rgb: npt.NDArray[np.uint8]
+    rgb: npt.NDArray[np.uint8] | None
     depth: npt.NDArray[np.float32]
     camera: CameraModel
+
+    def colour(self) -> npt.NDArray[np.uint8]:
+        """The colour image (H, W, 3).
+
+        Raises:
+            RenderError: The frame is depth-only.
+        """
+        if self.rgb is None:
+            raise RenderError(
+                f"this {self.camera.name!r} frame is depth-only (rendered with rgb=False): it "
+                "has no colour image"
+            )
+        return self.rgb
 
 
 def camera_model(

@@ -646,19 +646,29 @@ class World:
         """The camera's true model (for grading)."""
         return camera_model(self.model, self.data, name, width, height)
 
-    def render(self, camera: str = C.OVERHEAD_CAMERA, width: int = 640, height: int = 480) -> Frame:
-        """Render an RGB-D frame as the robot's camera delivers it (noise included)."""
+    def render(
+        self,
+        camera: str = C.OVERHEAD_CAMERA,
+        width: int = 640,
+        height: int = 480,
+        *,
+        rgb: bool = True,
+    ) -> Frame:
+        """Render an RGB-D frame as the robot's camera delivers it (noise included).
+
+        ``rgb=False``: a depth-only frame (its ``rgb`` is None), a third of the rendering.
+        """
         renderer = self._renderer(width, height)
-        rgb = renderer.rgb(self.data, camera)
+        colour = renderer.rgb(self.data, camera) if rgb else None
         depth = renderer.depth(self.data, camera)
         noise = self.scenario.disturbances.sensors
-        if noise.rgb_std > 0:
-            noisy = rgb.astype(np.float32) + self.rng.normal(0.0, noise.rgb_std, rgb.shape)
-            rgb = np.clip(noisy, 0, 255).astype(np.uint8)
+        if noise.rgb_std > 0 and colour is not None:
+            noisy = colour.astype(np.float32) + self.rng.normal(0.0, noise.rgb_std, colour.shape)
+            colour = np.clip(noisy, 0, 255).astype(np.uint8)
         if noise.depth_std > 0:
             depth = depth + self.rng.normal(0.0, noise.depth_std, depth.shape).astype(np.float32)
         return Frame(
-            time=self.time, rgb=rgb, depth=depth, camera=self.camera(camera, width, height)
+            time=self.time, rgb=colour, depth=depth, camera=self.camera(camera, width, height)
         )
 
     def segmentation(

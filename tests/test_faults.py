@@ -434,6 +434,43 @@ def test_a_frame_of_another_size_never_stands_in_for_a_dropped_one():
     world.close()
 
 
+def test_a_depth_only_frame_is_good_for_the_watch_and_never_stands_in_for_a_colour_one():
+    """The obstacle watch's depth-only frames: not black, never a full look's fallback.
+
+    Under ``camera_black`` a depth-only frame stays as it is (its depth is all the watch
+    reads); under ``camera_drop`` it loses its depth and is dropped; under ``camera_freeze``
+    each kind of frame repeats its own last one.
+    """
+    world = World(load_scenario(TINY), seed=0)
+    q = world.sensors().q
+    wd = Watchdog(world.limits.tau_max, clock=lambda: world.time)
+    depth_only = world.render("overhead", 640, 480, rgb=False)
+    assert depth_only.rgb is None
+    assert wd.frame_problem("overhead", depth_only, q) is None  # no colour is not black
+    assert wd.guard_frame("overhead", lambda: depth_only, q) is depth_only
+    full = world.render("overhead", 640, 480)
+    dropped = dataclasses.replace(
+        full, rgb=np.zeros_like(full.rgb), depth=np.full_like(full.depth, np.nan)
+    )
+    frame = wd.guard_frame("overhead", lambda: dropped, q)
+    assert frame is not depth_only and wd.is_bad(frame) == "W_FRAME_DROPPED"
+    for kind, codes in (("camera_black", ()), ("camera_drop", ("W_FRAME_DROPPED",))):
+        spec = {"kind": kind, "start": 0.0, "duration": 10.0}
+        if kind == "camera_drop":
+            spec["probability"] = 1.0
+        faulty = SensorFaults(world, FaultInjector((FaultSpec(**spec),)))
+        seen = faulty.render("overhead", 160, 120, rgb=False)
+        assert seen.rgb is None
+        assert wd.frame_problem("overhead", seen, q) in (codes or (None,))
+    freeze = FaultSpec(kind="camera_freeze", start=0.0, duration=10.0)
+    faulty = SensorFaults(world, FaultInjector((freeze,)))
+    colour = faulty.render("overhead", 160, 120)
+    depth = faulty.render("overhead", 160, 120, rgb=False)
+    assert faulty.render("overhead", 160, 120) is colour
+    assert faulty.render("overhead", 160, 120, rgb=False) is depth
+    world.close()
+
+
 class _WristSeesNothing(OraclePerception):
     """Overhead frames show the truth, wrist frames nothing (they look past the objects)."""
 

@@ -59,6 +59,24 @@ def test_frame_sized_buffer_renders_the_same_pixels(world):
         ours.close()
 
 
+def test_a_depth_only_frame_has_the_full_frames_depth_and_no_colour(world):
+    """``render(..., rgb=False)``: the same depth, bit for bit; perception refuses it."""
+    from adaptarm.errors import PerceptionError
+    from adaptarm.perception.pipeline import Perception
+
+    for camera in C.CAMERAS:
+        full = world.render(camera, 160, 120)
+        depth_only = world.render(camera, 160, 120, rgb=False)
+        assert depth_only.rgb is None
+        np.testing.assert_array_equal(depth_only.depth, full.depth)
+        assert full.colour() is full.rgb
+        with pytest.raises(RenderError, match="depth-only"):
+            depth_only.colour()
+    perception = Perception.from_scenario(world.scenario)
+    with pytest.raises(PerceptionError, match="depth-only"):
+        perception.perceive(depth_only, Q_VIEW)
+
+
 def test_overhead_camera_sees_every_object_where_it_stands(world):
     """Each object's top projects onto its own pixels, and the depth there is metric.
 
