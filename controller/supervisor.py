@@ -831,35 +831,36 @@ class Supervisor:
         """
         io = self._io
         assert io is not None  # set by episode()
-        end = io.time + seconds
+        t = io.time  # read once per step: the clock moves only in io.step
+        end = t + seconds
         dt = io.timestep
-        while io.time < end - 0.5 * dt:
+        while t < end - 0.5 * dt:
             if until is not None and until():
                 return
-            if io.time >= self._deadline:
+            if t >= self._deadline:
                 raise _Stop
             s = io.sensors()
             # The measured torques let the inner loop adapt to weakened drives.
-            tau = self.arm.step(io.time, s.q, s.v, s.gripper_width, tau_measured=s.tau)
+            tau = self.arm.step(t, s.q, s.v, s.gripper_width, tau_measured=s.tau)
             ref = self.arm.reference
             if ref is not None:
-                self.safety.check_command(io.time, q=ref[0], v=ref[1], a=ref[2], tau=tau)
-            self.safety.check_state(io.time, s.q, s.v)
+                self.safety.check_command(t, q=ref[0], v=ref[1], a=ref[2], tau=tau)
+            self.safety.check_state(t, s.q, s.v)
             np.minimum(
                 self.min_margin, np.minimum(s.q - self._q_lo, self._q_hi - s.q), out=self.min_margin
             )
             io.step(tau, self._grip)
+            t = io.time
             if self.config.watch_obstacles:
-                self._watch_step()
+                self._watch_step(t)
             if self.arm.holding:
                 end += dt  # the MPC holds after solver failures: the move's time is paused
-            if io.time >= self._next_decision:
-                self._next_decision = io.time + self.config.decision_period
-                residual = yield DecisionPoint(
-                    io.time, self._phase, s, self._target, self._grip_scale()
-                )
+            if t >= self._next_decision:
+                self._next_decision = t + self.config.decision_period
+                residual = yield DecisionPoint(t, self._phase, s, self._target, self._grip_scale())
                 if residual is not None:
                     self._residual = residual
+                t = io.time
 
     def _set_grip(self, command: GripperCommand, *, squeeze: bool = False) -> None:
         """Send a hand command; a squeeze is checked against the held object's crush limit."""
@@ -991,8 +992,8 @@ class Supervisor:
         material = str(self._target.material)
         return (self.grip_memory.mass_scale(material), self.grip_memory.friction_scale(material))
 
-    def _watch_step(self) -> None:
-        """The obstacle watch, once per physics step: a look is due, or its result is ready.
+    def _watch_step(self, t: float) -> None:
+        """The obstacle watch at ``t``, once per physics step: a look is due, or its result is.
 
         A look (overhead frame, :meth:`ObstacleWatch.look`) is taken every ``watch_period``
         while the arm follows a joint path or carries an object; its result acts
@@ -1003,18 +1004,18 @@ class Supervisor:
         assert io is not None
         cfg = self.config
         result = self._watch_result
-        if result is not None and io.time >= result[0] - 1e-9:
+        if result is not None and t >= result[0] - 1e-9:
             self._watch_result = None
             if self._register_obstacles(result[1], "watch") and self._path_blocked():
                 self._blocked = True
-        if io.time < self._next_watch - 1e-9:
+        if t < self._next_watch - 1e-9:
             return
         if self._carrying is None and self.arm.mode != "path":
             return
-        self._next_watch = io.time + cfg.watch_period
+        self._next_watch = t + cfg.watch_period
         w = cfg.watch_width
         frame = io.render(C.OVERHEAD_CAMERA, w, (3 * w) // 4, rgb=False)  # the watch reads depth
-        if frame.time < io.time - 1e-9:
+        if frame.time < t - 1e-9:
             # The watchdog's last good frame, handed on for a dropped one: it shows the arm
             # where it was, and the self-filter at today's configuration would leave the moved
             # arm in it as an obstacle (seen under camera_drop: tall phantom boxes across the
@@ -1029,7 +1030,7 @@ class Supervisor:
             frame, s.q, s.gripper_width, held_at=held_at, held_radius=radius
         )
         if found:
-            self._watch_result = (io.time + cfg.watch_delay, found)
+            self._watch_result = (t + cfg.watch_delay, found)
 
     def _path_blocked(self) -> bool:
         """Whether a seen obstacle lies across the rest of the joint path being followed.

@@ -757,6 +757,11 @@ class GuardedRobot:
     def __getattr__(self, name: str) -> Any:
         return getattr(self.robot, name)
 
+    @property
+    def time(self) -> float:
+        """Simulation time [s] (forwarded without ``__getattr__``: it is read every step)."""
+        return float(self.robot.time)
+
     def _key(self) -> tuple[Any, int]:
         counters = self.robot.counters
         return counters, counters.steps

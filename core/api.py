@@ -860,6 +860,11 @@ class _Recorder:
     def __getattr__(self, name: str) -> Any:
         return getattr(self.io, name)
 
+    @property
+    def time(self) -> float:
+        """Simulation time [s] (forwarded without ``__getattr__``: it is read every step)."""
+        return float(self.io.time)
+
     def _watch(self) -> None:
         target = self.supervisor.target
         if target is not self._watched:

@@ -360,6 +360,11 @@ class SensorFaults:
     def __getattr__(self, name: str) -> Any:
         return getattr(self.world, name)
 
+    @property
+    def time(self) -> float:
+        """Simulation time [s] (forwarded without ``__getattr__``: it is read every step)."""
+        return float(self.world.time)
+
     # ------------------------------------------------------------------ schedule
     def reset(self, *, seed: int | None = None, episode: int = 0, **kwargs: Any) -> None:
         """Reset the world, then the schedule (every fault off)."""
@@ -606,6 +611,11 @@ class CommandFaults:
 
     def __getattr__(self, name: str) -> Any:
         return getattr(self.io, name)
+
+    @property
+    def time(self) -> float:
+        """Simulation time [s] (forwarded without ``__getattr__``: it is read every step)."""
+        return float(self.io.time)
 
     def step(self, tau: npt.ArrayLike, gripper: Any = None, n: int = 1) -> None:
         """Pass the command on, corrupted while a command fault is in force."""
