@@ -123,7 +123,8 @@ class ActuatorGainEstimator:
         if not self.config.enabled:
             return tau
         cfg = self.config
-        return np.asarray(tau / np.clip(self.gain, cfg.gain_min, cfg.gain_max), dtype=np.float64)
+        gain = np.minimum(np.maximum(self.gain, cfg.gain_min), cfg.gain_max)  # np.clip, faster
+        return np.asarray(tau / gain, dtype=np.float64)
 
 
 # ----------------------------------------------------------------------------- joint friction

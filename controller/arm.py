@@ -131,6 +131,7 @@ class ArmController:
         self.reference: tuple[FloatArray, FloatArray, FloatArray] | None = None
         self._a_prev: FloatArray | None = None
         self._jerk_step = 0.9 * self.limits.j_max * physics_dt
+        self._tau_lo = -self.limits.tau_max
         #: The actuator-gain fit (fed by ``tau_measured``; :attr:`gains` reads it).
         self.adaptation = ActuatorGainEstimator(physics_dt, adaptation)
         #: The joint-friction fit (fed by ``tau_measured`` and the measured motion).
@@ -320,7 +321,9 @@ class ArmController:
             # when a new plan arrives); limiting its change per step keeps the commanded jerk
             # within q⃛max — the reference stays jerk-limited by construction.
             step = self._jerk_step
-            a_ref = np.clip(a_ref, self._a_prev - step, self._a_prev + step)
+            # np.minimum/np.maximum rather than np.clip (the same numbers, NaN included):
+            # np.clip's wrapper costs ~4 µs a call, three calls every physics step here.
+            a_ref = np.minimum(np.maximum(a_ref, self._a_prev - step), self._a_prev + step)
         self._a_prev = a_ref
         self.reference = (q_ref, v_ref, a_ref)
         tau = self.inner.torque(q, v, q_ref, v_ref, a_ref, width)
@@ -328,11 +331,11 @@ class ArmController:
         tau = self.adaptation.compensate(tau + self.friction.compensation(v_ref))
         if self._tau_prev is not None:
             step = self.limits.dtau_max * self.physics_dt
-            limited = np.clip(tau, self._tau_prev - step, self._tau_prev + step)
+            limited = np.minimum(np.maximum(tau, self._tau_prev - step), self._tau_prev + step)
             if (limited != tau).any():
                 self.counters.rate_limited += 1
             tau = limited
-        clipped = np.clip(tau, -self.limits.tau_max, self.limits.tau_max)
+        clipped = np.minimum(np.maximum(tau, self._tau_lo), self.limits.tau_max)
         self.saturated = bool((clipped != tau).any())
         self.counters.saturated += self.saturated
         tau = clipped
