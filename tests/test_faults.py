@@ -389,6 +389,13 @@ def test_fingertips_reading_nothing_while_squeezing_are_distrusted():
     world.close()
 
 
+def _dropped(frame):
+    """The frame as a camera that delivered nothing hands it over: black, no depth."""
+    return dataclasses.replace(
+        frame, rgb=np.zeros_like(frame.rgb), depth=np.full_like(frame.depth, np.nan)
+    )
+
+
 def test_a_bad_frame_falls_back_to_the_other_camera():
     """A dropped wrist frame is replaced by an overhead frame when no younger one exists.
 
@@ -398,9 +405,7 @@ def test_a_bad_frame_falls_back_to_the_other_camera():
     q = world.sensors().q
     good = world.render("overhead", 64, 48)
     wrist = world.render("wrist", 64, 48)
-    dropped = dataclasses.replace(
-        wrist, rgb=np.zeros_like(wrist.rgb), depth=np.full_like(wrist.depth, np.nan)
-    )
+    dropped = _dropped(wrist)
     wd = Watchdog(world.limits.tau_max, clock=lambda: world.time)
     frame = wd.guard_frame("wrist", lambda: dropped, q, ("overhead", lambda: good))
     assert frame is good and wd.is_bad(frame) is None
@@ -424,9 +429,7 @@ def test_a_frame_of_another_size_never_stands_in_for_a_dropped_one():
     small = world.render("overhead", 160, 120)
     assert wd.guard_frame("overhead", lambda: small, q) is small
     full = world.render("overhead", 640, 480)
-    dropped = dataclasses.replace(
-        full, rgb=np.zeros_like(full.rgb), depth=np.full_like(full.depth, np.nan)
-    )
+    dropped = _dropped(full)
     frame = wd.guard_frame("overhead", lambda: dropped, q)
     assert frame is not small and wd.is_bad(frame) == "W_FRAME_DROPPED"
     assert wd.guard_frame("overhead", lambda: full, q) is full
@@ -449,19 +452,17 @@ def test_a_depth_only_frame_is_good_for_the_watch_and_never_stands_in_for_a_colo
     assert wd.frame_problem("overhead", depth_only, q) is None  # no colour is not black
     assert wd.guard_frame("overhead", lambda: depth_only, q) is depth_only
     full = world.render("overhead", 640, 480)
-    dropped = dataclasses.replace(
-        full, rgb=np.zeros_like(full.rgb), depth=np.full_like(full.depth, np.nan)
-    )
+    dropped = _dropped(full)
     frame = wd.guard_frame("overhead", lambda: dropped, q)
     assert frame is not depth_only and wd.is_bad(frame) == "W_FRAME_DROPPED"
-    for kind, codes in (("camera_black", ()), ("camera_drop", ("W_FRAME_DROPPED",))):
-        spec = {"kind": kind, "start": 0.0, "duration": 10.0}
-        if kind == "camera_drop":
-            spec["probability"] = 1.0
-        faulty = SensorFaults(world, FaultInjector((FaultSpec(**spec),)))
+    for spec, problem in (
+        (FaultSpec(kind="camera_black", duration=10.0), None),
+        (FaultSpec(kind="camera_drop", duration=10.0, probability=1.0), "W_FRAME_DROPPED"),
+    ):
+        faulty = SensorFaults(world, FaultInjector((spec,)))
         seen = faulty.render("overhead", 160, 120, rgb=False)
         assert seen.rgb is None
-        assert wd.frame_problem("overhead", seen, q) in (codes or (None,))
+        assert wd.frame_problem("overhead", seen, q) == problem
     freeze = FaultSpec(kind="camera_freeze", start=0.0, duration=10.0)
     faulty = SensorFaults(world, FaultInjector((freeze,)))
     colour = faulty.render("overhead", 160, 120)
