@@ -760,7 +760,7 @@ class Supervisor:
         }
         # an object left the hand in transport, or a delivery failed its check, this episode
         self._search_bins = False
-        #: Footprints of the objects the last overhead frame saw in each bin.
+        #: Footprints of the objects the last look into the bins saw in each bin.
         self._bin_seen: dict[str, list[Neighbour]] = {}
         self._last_place = np.eye(4)
         self._held_width = 0.0  # gripper width when the held object was grasped [m]
@@ -2150,7 +2150,7 @@ class Supervisor:
         A search over TCP positions on a 1 cm grid inside the bin and two closing axes (the
         bin's x and y): the open hand must clear the walls (the bin is axis aligned, so they
         are bounds) and what is in the bin already
-        (the objects placed this episode and those the last overhead frame saw there) by
+        (the objects placed this episode and those the last look into the bins saw there) by
         5 mm, and so must the object. Among the poses that clear, the one farthest from the
         bin's centre (packing from the corners leaves room for the next object); when none
         does, the object is set on top of a flat-topped object in the way instead (stacked).
