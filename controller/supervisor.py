@@ -304,11 +304,13 @@ class SupervisorConfig:
         look_in_bins: When the overhead look also searches the bins for objects that do not
             belong there (the perceiver's ``objects_in_bins``, one more segmentation of the
             frame): ``"after_loss"`` once an object was lost on its way to a bin, or a
-            delivery failed its check, this episode (it may lie in another bin), ``"always"``,
-            or ``"never"``. What that look sees counts for the place search too. An
+            delivery failed its check, this episode (it may lie in another bin), and then
+            only for objects of a lost one's class and form; ``"always"`` (any class and
+            form); or ``"never"``. What that look sees counts for the place search too. An
             object found in a bin that does not take its class, which the robot did not put
-            there (:func:`foreign_objects`), is picked out of that bin and sorted, or reported
-            ``no_path`` when no top grasp's open fingers clear the bin's walls.
+            there (:func:`foreign_objects`), is picked out of that bin and sorted (a failed
+            attempt looks into the bins again), or reported ``no_path`` when no top grasp's
+            open fingers clear the bin's walls.
     """
 
     decision_period: float = 0.04  # [s]
@@ -758,8 +760,9 @@ class Supervisor:
         self._placed_objects: dict[str, list[tuple[Any, Neighbour]]] = {
             b.name: [] for b in scenario.bins
         }
-        # an object left the hand in transport, or a delivery failed its check, this episode
-        self._search_bins = False
+        # the objects that left the hand in transport, or failed their delivery's check, this
+        # episode (as estimated when grasped): they may lie in another bin
+        self._lost: list[Any] = []
         #: Footprints of the objects the last look into the bins saw in each bin.
         self._bin_seen: dict[str, list[Neighbour]] = {}
         self._last_place = np.eye(4)
@@ -1340,7 +1343,7 @@ class Supervisor:
         self._next_decision = io.time
         self._placed = {b.name: [] for b in self.scenario.bins}
         self._placed_objects = {b.name: [] for b in self.scenario.bins}
-        self._search_bins = False
+        self._lost = []
         self._bin_seen = {}
         limit = self.config.episode_time or self.scenario.sim.episode_time
         self._deadline = io.time + limit
@@ -1509,17 +1512,39 @@ class Supervisor:
         look = getattr(self.perception, "objects_in_bins", None)
         if look is None or mode == "never" or frame.camera.name != C.OVERHEAD_CAMERA:
             return []
-        if mode == "after_loss" and not self._search_bins:
+        if mode == "after_loss" and not self._lost:
             return []
         s = io.sensors()
         found = look(frame, s.q, s.gripper_width)
+        self._bin_seen = {}
         for est in found:
             held_in = self._bin_of(est)
             if held_in is not None:  # what to clear when placing there
                 self._bin_seen.setdefault(held_in.name, []).append(neighbour_of(est))
-        return foreign_objects(
+        foreign = foreign_objects(
             found, self.scenario.bins, self._placed_objects, self.config.min_confidence
         )
+        if mode == "after_loss":
+            # Only what can be one of the lost objects: seen between a bin's walls, a box
+            # leaning on one was a 7 mm sliver (object_push, seed 2013), and a grasp planned
+            # on that put a pad on its top.
+            foreign = [
+                e
+                for e in foreign
+                if any(e.material == lost.material and _same_form(e, lost) for lost in self._lost)
+            ]
+        return foreign
+
+    def _nearest_foreign(self, frame: Frame, est: Any, radius: float) -> Any:
+        """``est`` (an object picked from a bin) seen again by a look into the bins, or None."""
+        best, dist = None, radius
+        for other in self._foreign_in_bins(frame):
+            if other.material != est.material or not _same_form(est, other):
+                continue
+            d = float(np.linalg.norm(np.asarray(other.position)[:2] - np.asarray(est.position)[:2]))
+            if d < dist:
+                best, dist = other, d
+        return best
 
     def _walled_in(self, est: Any, held_in: BinSpec, gap: float) -> str:
         return (
@@ -1567,7 +1592,8 @@ class Supervisor:
                 break
         self._record(Phase.DELIVERY, ok)
         (self._outcome.delivered if ok else self._outcome.failed).append(_label(est))
-        self._search_bins |= not ok  # not where it was put: it may lie in another bin
+        if not ok:  # not where it was put: it may lie in another bin
+            self._lost.append(est)
         detail = str(getattr(verdict, "reason", ""))
         self._event("verified", ok=ok, bin=bin_spec.name, detail=detail, looks=attempt + 1)
 
@@ -1600,9 +1626,12 @@ class Supervisor:
                 # Retreat and look again from the view pose before the next attempt.
                 yield from self._retreat_open()
                 yield from self._joint_move(Q_VIEW)
-                _, scene = yield from self._perceive()
+                frame, scene = yield from self._perceive()
                 if scene.ok:
-                    seen = self._nearest(scene, est, 0.1)
+                    if self._bin_of(est) is not None:  # picked from a bin: look there again
+                        seen = self._nearest_foreign(frame, est, 0.1)
+                    else:
+                        seen = self._nearest(scene, est, 0.1)
                     if seen is None:
                         break
                     shift = np.asarray(seen.position)[:2] - np.asarray(est.position)[:2]
@@ -2301,7 +2330,7 @@ class Supervisor:
             s = io.sensors()
             if s.gripper_width < 0.003:
                 self._event("object_lost", stage="transport")
-                self._search_bins = True
+                self._lost.append(est)
                 return False
             if not raised and s.fingers_valid and self._slipping(s):
                 # Slip: squeeze twice as hard (at least 5 N more), within the crush and hand

@@ -476,6 +476,48 @@ def test_by_default_the_bins_are_searched_only_after_an_object_was_lost_on_its_w
         SupervisorConfig(look_in_bins="sometimes")
 
 
+def test_after_a_loss_only_what_can_be_the_lost_object_is_taken_out_of_a_bin():
+    """``after_loss``: a foreign object must have a lost object's class and form.
+
+    A box leaning on a wall was seen as a 7 mm sliver of a box (object_push, seed 2013): a
+    grasp planned on that landed a pad on its top. Nothing lost: the bins are not looked into.
+    """
+    from oracle import OracleEstimate
+
+    from adaptarm.models.catalog import Shape
+
+    scenario, setup = _wood_block_in_bin_metal((0.0, 0.0))
+    world = World(scenario, seed=0)
+    try:
+        world.reset(seed=0)
+        setup(world)
+        sup = Supervisor(scenario, OraclePerception(world))
+        sup._io = world
+        frame = world.render(C.OVERHEAD_CAMERA, 64, 48)
+        assert sup._foreign_in_bins(frame) == []  # nothing lost
+        block = OracleEstimate(
+            track_id=0,
+            shape=Shape.BOX,
+            material="wood",
+            lying=False,
+            position=np.array([0.45, -0.1, 0.025]),
+            yaw=0.0,
+            size=(0.05, 0.05, 0.05),
+        )
+        sup._lost = [dataclasses.replace(block, size=(0.05, 0.01, 0.05))]  # another form
+        assert sup._foreign_in_bins(frame) == []
+        sup._lost = [dataclasses.replace(block, material="plastic")]  # another class
+        assert sup._foreign_in_bins(frame) == []
+        sup._lost = [block]
+        found = sup._foreign_in_bins(frame)
+        assert [e.material for e in found] == ["wood"]
+        again = sup._nearest_foreign(frame, found[0], 0.1)
+        np.testing.assert_array_equal(again.position, found[0].position)
+        assert sup._bin_seen.keys() == {"bin_metal"}  # the place search clears it
+    finally:
+        world.close()
+
+
 def test_what_the_robot_placed_is_never_foreign_whatever_class_it_is_seen_with():
     """An object of the robot's own, seen in its bin with another class, stays there.
 
