@@ -57,6 +57,10 @@ class GraspConfig:
         top_clearance: Gap kept between the hand's body and the object's top [m].
         pregrasp_height: Height of the pre-grasp pose above the grasp pose [m].
         lift_height: Height to lift the object after closing [m].
+        width_tolerance: How much wider than fits with ``opening_margin`` a side may be
+            measured and still be grasped, with the hand opened fully [m]: perception's size
+            error. The 70 mm foam ball, which fits exactly, was read 70.x mm under
+            ``depth_noise`` and reported ``too_wide``.
     """
 
     opening_margin: float = 0.005  # [m]
@@ -64,10 +68,12 @@ class GraspConfig:
     top_clearance: float = 0.008  # [m]
     pregrasp_height: float = 0.10  # [m]
     lift_height: float = 0.12  # [m]
+    width_tolerance: float = 0.003  # [m]
 
     def __post_init__(self) -> None:
         for name in (
             "opening_margin",
+            "width_tolerance",
             "table_clearance",
             "top_clearance",
             "pregrasp_height",
@@ -196,7 +202,7 @@ def plan_top_grasp(
     """
     cfg = config or GraspConfig()
     p = np.asarray(position, dtype=np.float64)
-    max_width = limits.gripper_width_max - 2 * cfg.opening_margin
+    max_width = limits.gripper_width_max - 2 * cfg.opening_margin + cfg.width_tolerance
     options = [(w, off) for w, off in graspable_widths(shape, size, lying) if w <= max_width]
     if not options:
         narrowest = min(w for w, _ in graspable_widths(shape, size, lying))
@@ -204,7 +210,8 @@ def plan_top_grasp(
             "too_wide",
             f"{name} is {narrowest * 1e3:.0f} mm wide at its narrowest graspable side, but the "
             f"hand opens to {limits.gripper_width_max * 1e3:.0f} mm and needs "
-            f"{cfg.opening_margin * 1e3:.0f} mm clearance on each side "
+            f"{cfg.opening_margin * 1e3:.0f} mm clearance on each side, less "
+            f"{cfg.width_tolerance * 1e3:.0f} mm for perception's size error "
             f"(at most {max_width * 1e3:.0f} mm)",
         )
     if not 0.0 <= pinch_height <= 1.0:

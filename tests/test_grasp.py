@@ -174,3 +174,18 @@ def test_too_wide_objects_are_reported():
     """No side fits between the fingers: an InfeasibleTask with the numbers."""
     with pytest.raises(InfeasibleTask, match="98 mm wide"):
         plan_top_grasp(Shape.BOX, (0.098, 0.12, 0.05), (0.4, 0.0, 0.025), 0.0)
+
+
+def test_a_side_measured_a_little_too_wide_is_grasped_with_the_hand_fully_open():
+    """Up to ``width_tolerance`` (3 mm) over the 70 mm that fit with 5 mm each side.
+
+    The 70 mm foam ball read 70.x mm under depth noise was reported ``too_wide``; now a
+    72.9 mm sphere is grasped with the fingers open to the hand's 80 mm, and 73.2 mm is not.
+    """
+    grasp = plan_top_grasp(Shape.SPHERE, (0.03645,), (0.4, 0.0, 0.036), 0.0)
+    assert grasp.width == pytest.approx(0.0729)
+    assert grasp.opening == pytest.approx(0.08)
+    with pytest.raises(InfeasibleTask, match=r"less 3 mm for perception's size error \(at most 73"):
+        plan_top_grasp(Shape.SPHERE, (0.0366,), (0.4, 0.0, 0.036), 0.0)
+    strict = plan_top_grasp(Shape.SPHERE, (0.035,), (0.4, 0.0, 0.035), 0.0)
+    assert strict.opening == pytest.approx(0.08)  # 70 mm + 5 mm each side: as before
