@@ -1537,14 +1537,7 @@ class Supervisor:
 
     def _nearest_foreign(self, frame: Frame, est: Any, radius: float) -> Any:
         """``est`` (an object picked from a bin) seen again by a look into the bins, or None."""
-        best, dist = None, radius
-        for other in self._foreign_in_bins(frame):
-            if other.material != est.material or not _same_form(est, other):
-                continue
-            d = float(np.linalg.norm(np.asarray(other.position)[:2] - np.asarray(est.position)[:2]))
-            if d < dist:
-                best, dist = other, d
-        return best
+        return self._nearest_of(self._foreign_in_bins(frame), est, radius)
 
     def _walled_in(self, est: Any, held_in: BinSpec, gap: float) -> str:
         return (
@@ -2045,8 +2038,15 @@ class Supervisor:
             same = [o for o in scene.objects if getattr(o, "track_id", -1) == est.track_id]
             if same:
                 return same[0] if _same_form(est, same[0]) else None
+        return self._nearest_of(scene.objects, est, radius)
+
+    def _nearest_of(self, objects: list[Any], est: Any, radius: float) -> Any:
+        """Of ``objects``, the nearest of ``est``'s class and form within ``radius``, or None.
+
+        Objects tracked as others when the target was chosen do not count (see :meth:`_nearest`).
+        """
         best, dist = None, radius
-        for other in scene.objects:
+        for other in objects:
             if other.material != est.material or not _same_form(est, other):
                 continue
             if getattr(other, "track_id", -1) in self._other_tracks:
