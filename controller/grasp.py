@@ -61,6 +61,9 @@ class GraspConfig:
             measured and still be grasped, with the hand opened fully [m]: perception's size
             error. The 70 mm foam ball, which fits exactly, was read 70.x mm under
             ``depth_noise`` and reported ``too_wide``.
+        leaning_ratio: A box whose narrower footprint side is under this fraction of its
+            height is pinched across its wider side first (when that fits; see
+            :func:`looks_leaning`).
     """
 
     opening_margin: float = 0.005  # [m]
@@ -69,6 +72,7 @@ class GraspConfig:
     pregrasp_height: float = 0.10  # [m]
     lift_height: float = 0.12  # [m]
     width_tolerance: float = 0.003  # [m]
+    leaning_ratio: float = 0.25
 
     def __post_init__(self) -> None:
         for name in (
@@ -82,6 +86,9 @@ class GraspConfig:
             value = getattr(self, name)
             if not (math.isfinite(value) and 0.0 <= value <= 0.5):
                 raise ConfigError("grasp margin", field=name, value=value, allowed="[0, 0.5] m")
+        ratio = self.leaning_ratio
+        if not (math.isfinite(ratio) and 0.0 <= ratio <= 1.0):
+            raise ConfigError("a fraction", field="leaning_ratio", value=ratio, allowed="[0, 1]")
 
 
 @dataclass(frozen=True)
@@ -144,6 +151,21 @@ def graspable_widths(
         # lying: close across the diameter, perpendicular to the axis (the object's x axis)
         return [(2 * radius, math.pi / 2 if lying else 0.0)]
     return [(2 * size[0], 0.0)]
+
+
+def looks_leaning(shape: Shape, size: tuple[float, ...], ratio: float) -> bool:
+    """Whether a box's estimate is what a box leaning on something looks like from above.
+
+    Its narrower footprint side is under ``ratio`` of its height. The overhead camera sees a
+    box leaning on a neighbour or a wall as the sliver of its top edge: the 40 × 80 × 60 mm
+    plastic box leaning 30° about its x axis was estimated 40.5 × 6.8 × 90.5 mm, and a pinch
+    across the 6.8 mm landed a pad on its slanted face (a 64 N spike against its 60 N crush
+    limit before the wrist guard could stop the descent). The faces across its other side
+    stand vertical at any such lean, so that pinch goes first.
+    """
+    if shape != Shape.BOX:
+        return False
+    return min(size[0], size[1]) < ratio * size[2]
 
 
 def object_height(shape: Shape, size: tuple[float, ...], lying: bool = False) -> float:

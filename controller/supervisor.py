@@ -65,6 +65,7 @@ from adaptarm.controller.grasp import (
     finger_clearance,
     footprint_gap,
     hand_clearance,
+    looks_leaning,
     object_height,
     plan_top_grasp,
     top_grasp_rotation,
@@ -1232,11 +1233,12 @@ class Supervisor:
     def _plan_grasp(self, est: Any, q_now: FloatArray, alternative: bool = False) -> Grasp:
         """The grasp whose open fingers clear the other perceived objects best.
 
-        Candidates: for a box both pinch directions (the alternative first when asked), for
-        an upright cylinder or a sphere closing axes every 15°, for a lying cylinder the one
-        across its axis; each pinching low, halfway up, or high (fingertips above a lower
-        neighbour; boxes and upright cylinders only). Among those with the most clearance
-        (all that clear 5 mm count as equal), the first is taken. When every centred pinch
+        Candidates: for a box both pinch directions (the alternative first when asked; across
+        the wider side first, always, when it `looks_leaning`), for an upright cylinder or a
+        sphere closing axes every 15°, for a lying cylinder the one across its axis; each
+        pinching low, halfway up, or high (fingertips above a lower neighbour; boxes and
+        upright cylinders only). Among those with the most clearance (all that clear 5 mm
+        count as equal), the first is taken. When every centred pinch
         of a box or a lying cylinder is blocked, the same pinches slid along the faces (half
         and all the way to either end) are tried as well.
         """
@@ -1251,6 +1253,9 @@ class Supervisor:
             candidates = [(0, hand_yaw + math.radians(15 * k)) for k in range(12)]
         elif est.shape == Shape.BOX:
             candidates = [(1, None), (0, None)] if alternative else [(0, None), (1, None)]
+            if looks_leaning(est.shape, tuple(est.size), self.grasp_config.leaning_ratio):
+                # its vertical faces first, in the alternative attempt as well
+                candidates = [(1, None), (0, None)]
         else:
             candidates = [(0, None)]
         best: tuple[float, Grasp] | None = None

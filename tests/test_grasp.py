@@ -14,10 +14,12 @@ from adaptarm.controller.grasp import (
     PAD_HALF_HEIGHT,
     PAD_HALF_X,
     SLIDE_END_MARGIN,
+    GraspConfig,
     Neighbour,
     finger_clearance,
     footprint_gap,
     hand_clearance,
+    looks_leaning,
     plan_top_grasp,
 )
 from adaptarm.errors import ConfigError, InfeasibleTask
@@ -189,3 +191,32 @@ def test_a_side_measured_a_little_too_wide_is_grasped_with_the_hand_fully_open()
         plan_top_grasp(Shape.SPHERE, (0.0366,), (0.4, 0.0, 0.036), 0.0)
     strict = plan_top_grasp(Shape.SPHERE, (0.035,), (0.4, 0.0, 0.035), 0.0)
     assert strict.opening == pytest.approx(0.08)  # 70 mm + 5 mm each side: as before
+
+
+@given(
+    st.floats(0.002, 0.08),
+    st.floats(0.002, 0.08),
+    st.floats(0.01, 0.2),
+    st.floats(0.0, 1.0),
+)
+def test_a_box_looks_leaning_when_its_narrower_side_is_a_small_part_of_its_height(
+    sx: float, sy: float, sz: float, ratio: float
+) -> None:
+    """The test is the narrower footprint side against ``ratio`` × height, either way round."""
+    leaning = looks_leaning(Shape.BOX, (sx, sy, sz), ratio)
+    assert leaning == (min(sx, sy) < ratio * sz)
+    assert looks_leaning(Shape.BOX, (sy, sx, sz), ratio) == leaning
+    assert not looks_leaning(Shape.CYLINDER, (sx, sz), ratio)
+    assert not looks_leaning(Shape.SPHERE, (sx,), ratio)
+
+
+def test_the_sliver_of_a_leaning_box_looks_leaning_and_an_upright_box_does_not() -> None:
+    """The plastic box leaning 30° was estimated 40.5 × 6.8 × 90.5 mm (``object_push``)."""
+    ratio = GraspConfig().leaning_ratio
+    assert looks_leaning(Shape.BOX, (0.0405, 0.0068, 0.0905), ratio)
+    for size in ((0.04, 0.08, 0.06), (0.05, 0.05, 0.05), (0.06, 0.16, 0.13), (0.05, 0.04, 0.07)):
+        assert not looks_leaning(Shape.BOX, size, ratio), size
+    with pytest.raises(ConfigError, match="leaning_ratio"):
+        GraspConfig(leaning_ratio=1.5)
+    with pytest.raises(ConfigError, match="leaning_ratio"):
+        GraspConfig(leaning_ratio=math.nan)

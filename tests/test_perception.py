@@ -374,6 +374,70 @@ def test_a_look_into_the_bins_finds_an_object_that_fell_into_the_wrong_one(
         assert foreign_objects(found, scenario.bins, placed, 0.6) == [by_material["plastic"]]
 
 
+def test_a_box_leaning_on_a_neighbour_is_seen_as_a_sliver_and_pinched_where_its_faces_stand(
+    classifier: Classifier,
+) -> None:
+    """The plastic box leaning 30° on the rubber roller (``object_push``, seed 2037).
+
+    Seen from above it is a sliver of its top edge (≈ 41 × 12 × 89 mm), which
+    `looks_leaning`; the supervisor's grasp pinches across its 40 mm, whose faces stand
+    vertical: the open hand at the grasp pose touches nothing of the box. The pinch across the
+    sliver (the narrowest, first before) puts the pads into the box's slanted face, where a pad
+    landing crushed it (64 N against 60 N).
+    """
+    import dataclasses
+
+    import mujoco
+
+    from adaptarm.controller.grasp import looks_leaning
+    from adaptarm.controller.perceiver import VisionPerceiver
+    from adaptarm.controller.supervisor import Supervisor
+
+    scenario = load_scenario("default")
+    with World(scenario, seed=0) as world:
+        world.reset(seed=0, q=Q_VIEW, randomize=False)
+        names = [o.name for o in scenario.objects]
+        box, roller = names.index("plastic_box"), names.index("rubber_roller")
+        lean = np.array([0.964, 0.264, 0.005, 0.02])  # the replay's poses, at rest
+        _move(world, box, (0.5258, 0.0494), z=0.0462, quat=lean / np.linalg.norm(lean))
+        turn = np.array([0.666, -0.268, 0.654, 0.238])
+        _move(world, roller, (0.5561, 0.1315), z=0.022, quat=turn / np.linalg.norm(turn))
+        perceiver = VisionPerceiver(
+            scenario, perception=Perception.from_scenario(scenario, classifier=classifier)
+        )
+        scene = perceiver.perceive(world.render("overhead", 320, 240), Q_VIEW)
+        est = next(o for o in scene.objects if o.material == "plastic")
+        assert looks_leaning(est.shape, tuple(est.size), 0.25), est.size
+        sup = Supervisor(scenario, perception=None)  # type: ignore[arg-type]
+        body = world.index.object_bodies[box]
+
+        def penetration(grasp) -> float:
+            """Deepest overlap [m] of the open hand at the grasp pose with the box (0: none)."""
+            saved = world.data.qpos.copy()
+            world.data.qpos[world._arm_qpos] = sup._ik(grasp.T_grasp, Q_VIEW)
+            world.data.qpos[world._finger_qpos] = 0.5 * grasp.opening
+            mujoco.mj_forward(world.model, world.data)
+            d, deepest = world.data, 0.0
+            for i in range(d.ncon):
+                g1, g2 = d.contact.geom[i]
+                b1, b2 = world.model.geom_bodyid[g1], world.model.geom_bodyid[g2]
+                if (world._geom_is_robot[g1] and b2 == body) or (
+                    world._geom_is_robot[g2] and b1 == body
+                ):
+                    deepest = max(deepest, -float(d.contact.dist[i]))
+            world.data.qpos[:] = saved
+            mujoco.mj_forward(world.model, world.data)
+            return deepest
+
+        chosen = sup._plan_grasp(est, Q_VIEW)
+        assert chosen.width == pytest.approx(0.04, abs=0.003)
+        assert penetration(chosen) == 0.0
+        sup.grasp_config = dataclasses.replace(sup.grasp_config, leaning_ratio=0.0)
+        across_the_sliver = sup._plan_grasp(est, Q_VIEW)
+        assert across_the_sliver.width < 0.02
+        assert penetration(across_the_sliver) > 0.01
+
+
 def test_configs_reject_bad_values() -> None:
     """Config objects name the bad field and the allowed range."""
     with pytest.raises(ConfigError, match="min_height must be positive"):

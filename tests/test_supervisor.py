@@ -8,6 +8,7 @@ here is the controller's; the camera pipeline is tested in test_perception.py, a
 from __future__ import annotations
 
 import dataclasses
+import math
 from pathlib import Path
 from types import SimpleNamespace
 
@@ -286,6 +287,30 @@ def _tiny_supervisor_and_block(position):
         estimate=None,
     )
     return sup, est
+
+
+def test_a_box_that_may_lean_is_pinched_across_its_wider_side_in_every_attempt():
+    """A sliver-like box estimate (narrower side < ¼ of its height) is pinched across the other.
+
+    ``object_push``, seeds 2016 and 2037: the plastic box (40 × 80 × 60 mm), pushed out of
+    the hand, fell back leaning 30° on the rubber roller; the overhead camera saw 40.5 × 6.8 ×
+    90.5 mm; a pinch across the 6.8 mm landed a pad on its slanted face (64 N and 97 N against
+    its 60 N crush limit). Across the 40.5 mm both pads meet vertical faces. An upright box
+    keeps the narrower pinch first and the other as the alternative.
+    """
+    from adaptarm.models.robot import Q_READY
+
+    sup, upright = _tiny_supervisor_and_block((0.45, -0.10, 0.025))
+    upright = dataclasses.replace(upright, size=(0.04, 0.06, 0.05), material="plastic")
+    assert sup._plan_grasp(upright, Q_READY).width == pytest.approx(0.04)
+    assert sup._plan_grasp(upright, Q_READY, alternative=True).width == pytest.approx(0.06)
+    sliver = dataclasses.replace(upright, size=(0.0405, 0.0068, 0.0905))
+    sliver = dataclasses.replace(sliver, position=np.array([0.45, -0.10, 0.045]), yaw=0.04)
+    for alternative in (False, True):
+        grasp = sup._plan_grasp(sliver, Q_READY, alternative=alternative)
+        assert grasp.width == pytest.approx(0.0405)
+        x_axis = np.array([math.cos(0.04), math.sin(0.04), 0.0])  # the box's x: its 40.5 mm
+        assert abs(float(grasp.closing_axis @ x_axis)) == pytest.approx(1.0)
 
 
 def test_a_class_uncertain_wrist_detection_close_to_the_target_is_the_target():
