@@ -39,12 +39,25 @@ class BoxFixture:
 
     def contains(self, points: FloatArray, margin: float = 0.0) -> BoolArray:
         """Which points (N, 3) [m] lie inside the box grown by ``margin`` [m]."""
-        c, s = math.cos(self.yaw), math.sin(self.yaw)
-        d = points - np.asarray(self.center)
-        u = c * d[:, 0] + s * d[:, 1]
-        v = -s * d[:, 0] + c * d[:, 1]
+        p = np.asarray(points, dtype=np.float64)
+        return self.contains_columns(p[:, 0], p[:, 1], p[:, 2], margin)
+
+    def contains_columns(
+        self, x: FloatArray, y: FloatArray, z: FloatArray, margin: float = 0.0
+    ) -> BoolArray:
+        """`contains` for points given as coordinate columns (N each) [m]."""
         hx, hy, hz = (h + margin for h in self.half)
-        return (np.abs(u) <= hx) & (np.abs(v) <= hy) & (np.abs(d[:, 2]) <= hz)
+        dx = x - self.center[0]
+        dy = y - self.center[1]
+        inside = np.abs(z - self.center[2]) <= hz
+        if self.yaw == 0.0:  # a bin: no turn (the same numbers as the rotation by 0)
+            inside &= np.abs(dx) <= hx
+            inside &= np.abs(dy) <= hy
+            return inside
+        c, s = math.cos(self.yaw), math.sin(self.yaw)
+        inside &= np.abs(c * dx + s * dy) <= hx
+        inside &= np.abs(-s * dx + c * dy) <= hy
+        return inside
 
 
 @dataclass(frozen=True, kw_only=True)
@@ -144,9 +157,11 @@ class CellMap:
 
     def fixture_mask(self, points: FloatArray, margin: float) -> BoolArray:
         """Which points (N, 3) [m] belong to a fixture (within ``margin`` [m] of one)."""
-        out = np.zeros(len(points), dtype=bool)
+        p = np.asarray(points, dtype=np.float64)
+        x, y, z = (np.ascontiguousarray(p[:, i]) for i in range(3))
+        out = np.zeros(len(p), dtype=bool)
         for f in self.fixtures:
-            out |= f.contains(points, margin)
+            out |= f.contains_columns(x, y, z, margin)
         return out
 
     def bin(self, name: str) -> BinArea:

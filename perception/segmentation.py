@@ -274,16 +274,18 @@ class Detector:
         table_gate, fixture_gate, robot_gate = self._gates(rays, q, gripper_width, key)
         # Outside the table's image nothing is an object; outside the images of the fixtures
         # and the robot (conservative silhouettes) no 3-D test is needed.
-        rows, cols = np.nonzero(stale)
-        if len(rows):
-            on_img = table_gate[rows, cols]
-            fix_img = fixture_gate[rows, cols] & on_img
-            rob_img = robot_gate[rows, cols] & on_img
+        # flat (row-major) pixel indices: np.take and np.put on them are faster than 2-D
+        # fancy indexing over the ~10⁵ pixels of a wrist frame
+        flat = np.flatnonzero(stale)
+        if len(flat):
+            on_img = np.take(table_gate, flat)
+            fix_img = np.take(fixture_gate, flat) & on_img
+            rob_img = np.take(robot_gate, flat) & on_img
             drop = ~on_img
-            block = np.zeros(len(rows), dtype=bool)
+            block = np.zeros(len(flat), dtype=bool)
             test = np.flatnonzero(fix_img | rob_img)
             if len(test):
-                pts = rays.points(depth, rows[test], cols[test])
+                pts = rays.points_flat(depth, flat[test])
                 off = ~self.cell.on_table(pts, cfg.table_inset)
                 fixture = np.zeros(len(test), dtype=bool)
                 f_sel = fix_img[test]
@@ -293,9 +295,9 @@ class Detector:
                 robot[r_sel] = self.self_filter.contains(pts[r_sel], q, gripper_width)
                 drop[test] |= off | fixture | robot
                 block[test] = fixture | robot
-            cached_depth[rows, cols] = depth[rows, cols]
-            cached_drop[rows, cols] = drop
-            cached_block[rows, cols] = block
+            np.put(cached_depth, flat, np.take(depth, flat))
+            np.put(cached_drop, flat, drop)
+            np.put(cached_block, flat, block)
         # Pixels that stopped being candidates are forgotten (their depth will not match).
         gone = ~cand & np.isfinite(cached_depth)
         if gone.any():
