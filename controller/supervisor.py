@@ -85,7 +85,7 @@ from adaptarm.controller.trajectory import JointPath
 from adaptarm.errors import AdaptarmError, ConfigError, InfeasibleTask, NoSolutionFound
 from adaptarm.models import constants as C
 from adaptarm.models.catalog import Catalog, Shape, load_catalog, shape_volume
-from adaptarm.models.robot import Q_VIEW, RobotConfig
+from adaptarm.models.robot import Q_VIEW, RobotConfig, palm_zone_directions
 from adaptarm.perception.obstacles import ObstacleWatch, PerceivedObstacle
 from adaptarm.sim.gripper import GripperCommand
 from adaptarm.sim.render import Frame
@@ -118,6 +118,12 @@ LEFT_STEPS = 5
 RESIDUAL_SQUEEZE_FRACTION = 0.5
 #: How far [m] from where the rangefinder lost it the wrist camera looks for the object.
 LOST_RADIUS = 0.12
+#: How far [m] outside an estimate's footprint a palm zone's hit still counts as on the object.
+ZONE_FOOTPRINT_GROW = 0.01
+#: How far [m] the palm zones' first answer to an object leaving moves the target: the zones
+#: lose it once its edge has passed one of them (0.5–2 cm of motion), and the wrist camera
+#: refines the estimate from the pre-grasp.
+ZONE_SHIFT = 0.015
 #: Largest distance [m] of a class-uncertain wrist detection from the tracked target for it to
 #: be the target (see ``Supervisor._tracked``); neighbours' centres are ≥ 4 cm away.
 WRIST_MATCH = 0.02
@@ -579,6 +585,21 @@ def neighbour_of(est: Any) -> Neighbour:
     )
 
 
+def _in_footprint(est: Any, xy: FloatArray, grow: float) -> npt.NDArray[np.bool_]:
+    """Which points (N, 2) lie over an estimate's footprint grown by ``grow`` [m]."""
+    d = np.asarray(xy, dtype=np.float64) - np.asarray(est.position, dtype=np.float64)[:2]
+    if est.shape == Shape.BOX or (est.shape == Shape.CYLINDER and est.lying):
+        c, s = math.cos(est.yaw), math.sin(est.yaw)
+        u = c * d[:, 0] + s * d[:, 1]
+        v = -s * d[:, 0] + c * d[:, 1]
+        if est.shape == Shape.BOX:
+            hx, hy = 0.5 * est.size[0], 0.5 * est.size[1]
+        else:  # a lying cylinder's axis is its x axis
+            hx, hy = 0.5 * est.size[1], est.size[0]
+        return (np.abs(u) <= hx + grow) & (np.abs(v) <= hy + grow)
+    return np.hypot(d[:, 0], d[:, 1]) <= est.size[0] + grow
+
+
 def bin_walls(b: BinSpec) -> list[Neighbour]:
     """A bin's four walls as neighbours: what the open fingers must clear to pick from it."""
     walls = []
@@ -775,6 +796,8 @@ class Supervisor:
         #: Force change [N] that stopped the last descent to a grasp, or None.
         self._descent_contact: float | None = None
         self._object_left = False  # the rangefinder lost the object in the blind descent
+        # where the palm zones saw the object go, when they saw it leave (xy shift) [m]
+        self._zone_shift: FloatArray | None = None
         self._neighbours: list[Neighbour] = []
         #: Overhead track ids of the other objects when the target was chosen: never the target.
         self._other_tracks: set[int] = set()
@@ -1702,10 +1725,15 @@ class Supervisor:
             est, grasp, force, left = closing
             if not left:
                 break
-            # The rangefinder lost the object under the hand (pushed or rolled away while the
-            # fingers hid it): open, and look for it from the pre-grasp with the wrist camera.
+            # The rangefinder or the palm zones lost the object under the hand (pushed or
+            # rolled away while the fingers hid it): open, and look for it from the pre-grasp
+            # with the wrist camera.
             self._event("object_left", stage=left, attempt=attempt)
             self._set_grip(GripperCommand(width=grasp.opening, force=open_force, speed=0.1))
+            if self._zone_shift is not None:
+                # the zones saw which way it went: the pre-grasp over there is the corrected
+                # command, at once; the wrist camera refines it from there
+                est, grasp = self._zone_corrected(est, grasp, alternative)
             # it may be a few centimetres off by now: the same class within LOST_RADIUS
             found = yield from self._track_over(est, grasp, alternative, lost=True)
             if found is est:  # not seen again from above: the retry looks with both cameras
@@ -1773,6 +1801,21 @@ class Supervisor:
             est, moved_to = yield from self._descend(est, grasp, alternative)
             if self._object_left:
                 return est, grasp, 0.0, "descent"
+            if moved_to is None and self._descent_contact is not None:
+                # The open hand met something on the way down: the object is not where it was
+                # seen (pushed into a finger), or a finger landed on it. Pressing on would
+                # crush it: back up to the pre-grasp looking for it with both cameras. Seen
+                # moved, the descent starts anew on it; else the attempt fails (below) and
+                # the retry takes the other pinch.
+                self._event("descent_contact", force=self._descent_contact)
+                found = yield from self._track_over(est, grasp, alternative, lost=True)
+                shift = np.asarray(found.position)[:2] - np.asarray(est.position)[:2]
+                if float(np.linalg.norm(shift)) <= self.config.moved_threshold:
+                    break
+                est = found
+                grasp = self._plan_grasp(est, io.sensors().q, alternative)
+                yield from self._move_tcp(PoseTarget.from_matrix(grasp.T_pregrasp), 1.5)
+                continue
             if moved_to is None:
                 break
             # The object moved under the hand: up to its new pre-grasp, settle over it again.
@@ -1784,9 +1827,8 @@ class Supervisor:
             self._event("grasp_failed", stage="descent", reason="the object kept moving")
             return None
         if self._descent_contact is not None:
-            # The open hand met something on the way down (the object is not where it was
-            # seen, or a finger landed on it): pressing on would crush it. Back up; the retry
-            # looks again.
+            # a contact with the object where it was seen (a finger on it): the retry looks
+            # again and takes the other pinch
             self._event(
                 "grasp_failed", stage="descent", reason="contact", force=self._descent_contact
             )
@@ -2420,9 +2462,13 @@ class Supervisor:
         margin = max(0.5 * height, 0.01)
         above_tcp = C.HAND_TCP_Z - C.RANGE_SITE_Z
         count = [0]
+        zones = self._zone_watch(est)
+        self._zone_shift = None
 
         def left() -> bool:
             r = io.sensors()
+            if zones(r):
+                return True
             if not r.proximity_valid or not math.isfinite(r.proximity):
                 return False
             origin_z = float(self.arm.mpc.tcp_pose(r.q, r.gripper_width).translation[2])
@@ -2431,6 +2477,70 @@ class Supervisor:
             return count[0] >= LEFT_STEPS
 
         return left
+
+    def _zone_corrected(self, est: Any, grasp: Grasp, alternative: bool) -> tuple[Any, Grasp]:
+        """The estimate moved by the palm zones' shift, and its grasp (the old ones if none)."""
+        io = self._io
+        assert io is not None
+        shift = np.zeros(3)
+        shift[:2] = np.asarray(self._zone_shift)
+        moved = dataclasses.replace(est, position=np.asarray(est.position) + shift)
+        try:
+            regrasp = self._plan_grasp(moved, io.sensors().q, alternative)
+        except (InfeasibleTask, ConfigError):
+            return est, grasp
+        self._target = moved
+        self.arm.set_target(PoseTarget.from_matrix(regrasp.T_pregrasp))
+        self._outcome.reaction_latencies.append(0.0)
+        self._event("target_moved", moved=float(np.linalg.norm(shift)), latency=0.0, stage="zones")
+        return moved, regrasp
+
+    def _zone_watch(self, est: Any) -> Callable[[Any], bool]:
+        """A check on each reading: True once the palm's zones show the object leaving.
+
+        The multizone sensor beside the rangefinder looks down through the open hand with a
+        4 × 4 grid of rays (60° across). A zone that has seen the object's top (a hit within
+        ``ZONE_FOOTPRINT_GROW`` of its footprint, no deeper than the rangefinder's margin below
+        its top) and then reads past it, deeper by more than that margin, has lost it: the
+        object's edge has crossed that ray. Descending only moves the rays' footprints inward,
+        over the top, so a still object never makes a zone lose it. The centre ray's
+        rangefinder needs the object to move half its width; a zone near the edge sees
+        0.5–2 cm of motion, at the zones' 60 Hz. On True, ``self._zone_shift`` is the
+        ``ZONE_SHIFT`` step away from the zones that lost it, toward those that still see it.
+        """
+        io = self._io
+        assert io is not None
+        dirs = palm_zone_directions()
+        height = object_height(est.shape, est.size, est.lying)
+        top = float(est.position[2]) + 0.5 * height
+        margin = max(0.5 * height, 0.01)
+        centre = np.asarray(est.position, dtype=np.float64)[:2]
+        seen: dict[int, FloatArray] = {}  # zone → its latest hit on the object (xy)
+        last = [-math.inf]
+
+        def check(r: Any) -> bool:
+            if not getattr(r, "zones_valid", False) or r.zones_time == last[0]:
+                return False
+            last[0] = r.zones_time
+            pose = self.arm.mpc.tcp_pose(r.q, r.gripper_width)
+            R = pose.rotation
+            origin = pose.translation + R[:, 2] * (C.RANGE_SITE_Z - C.HAND_TCP_Z)
+            hits = origin + r.zones[:, None] * (dirs @ R.T)
+            on = (hits[:, 2] > top - margin) & _in_footprint(est, hits[:, :2], ZONE_FOOTPRINT_GROW)
+            lost = [i for i in seen if hits[i, 2] < top - margin]
+            for i in np.flatnonzero(on):
+                seen[int(i)] = hits[i, :2].copy()
+            if not lost:
+                return False
+            still = hits[on, :2]
+            away = (still.mean(axis=0) if len(still) else centre) - np.mean(
+                [seen[i] for i in lost], axis=0
+            )
+            norm = float(np.linalg.norm(away))
+            self._zone_shift = ZONE_SHIFT * away / norm if norm > 1e-6 else np.zeros(2)
+            return True
+
+        return check
 
     def _touch_watch(self, settle: float, threshold: float) -> Callable[[], float | None]:
         """A check for `_advance`: the wrist force change [N] once it shows a touch, else None.

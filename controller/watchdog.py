@@ -27,7 +27,7 @@ fingertips                no force while the hand squeezes     invalid for the r
                           something (width steady above 3 mm   episode: the width decides
                           for ``squeeze_time``)
                           (``W_FINGERS_IMPLAUSIBLE``)
-proximity                 non-finite (``W_PROXIMITY_*``)       marked invalid
+proximity, palm zones      non-finite (``W_PROXIMITY_*``)       marked invalid
 torque command            non-finite or beyond 2 τmax          the last good command for this
                           (``W_COMMAND_INVALID``)              tick; persistent: safe stop
 joint tracking            reference − measured > limit for     safe stop
@@ -349,6 +349,13 @@ class Watchdog:
             if not ok:
                 changes["proximity_valid"] = False
                 changes["proximity"] = math.nan
+        if getattr(s, "zones_valid", False):
+            zones = s.zones
+            ok = bool(np.isfinite(zones).all() and zones.min() >= 0.0)
+            self._flag("zones", None if ok else "W_PROXIMITY_NONFINITE")
+            if not ok:
+                changes["zones_valid"] = False
+                changes["zones"] = np.full_like(zones, np.nan)
         out = replace(s, **changes) if changes else s
         if "q" not in changes:
             self._last_s = out

@@ -40,6 +40,12 @@ RANGE_SITE: Final = "proximity"
 RANGE_SITE_Z: Final = 0.066
 #: Height of the TCP in the hand frame (the URDF's ``panda_hand_tcp_joint``) [m].
 HAND_TCP_Z: Final = 0.1034
+#: The palm's multizone time-of-flight sensor (beside the rangefinder, at the same origin; a
+#: VL53L7CX-like part in its 4 × 4 mode): zones per side, square field of view [rad] and
+#: update period [s].
+PALM_ZONES_PER_SIDE: Final = 4
+PALM_ZONES_FOV: Final = 1.0471975511965976  # 60°
+PALM_ZONES_PERIOD: Final = 1.0 / 60.0
 GRIPPER_TENDON: Final = "gripper_width"
 GRIPPER_ACTUATOR: Final = "gripper"
 ARM_ACTUATORS: Final = tuple(f"{j}_motor" for j in ARM_JOINTS)

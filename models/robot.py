@@ -211,6 +211,24 @@ def _find_pad(body: mujoco.MjsBody) -> mujoco.MjsGeom:
     return max(geoms, key=lambda g: float(g.pos[2]))
 
 
+def palm_zone_directions() -> npt.NDArray[np.float64]:
+    """Unit directions (N, 3) of the palm sensor's zone centres in the hand (and TCP) frame.
+
+    Row-major over a ``PALM_ZONES_PER_SIDE``² grid of equal angles across ``PALM_ZONES_FOV``
+    about the approach axis (hand z); row index along hand y (the closing axis), column along
+    hand x. Each zone reports the distance along its centre ray, which stands for its
+    strongest return.
+    """
+    n = C.PALM_ZONES_PER_SIDE
+    step = C.PALM_ZONES_FOV / n
+    angles = -0.5 * C.PALM_ZONES_FOV + step * (np.arange(n) + 0.5)
+    ty, tx = np.meshgrid(np.tan(angles), np.tan(angles), indexing="ij")
+    d = np.stack([tx.ravel(), ty.ravel(), np.ones(n * n)], axis=1)
+    out = d / np.linalg.norm(d, axis=1, keepdims=True)
+    out.setflags(write=False)
+    return out
+
+
 def build_robot_spec(config: RobotConfig | None = None) -> mujoco.MjSpec:
     """Build the MuJoCo spec of the Panda: URDF geometry plus actuators, sites and sensors.
 

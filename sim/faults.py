@@ -532,7 +532,9 @@ class SensorFaults:
         proximity = s.proximity
         st = inj.active("proximity_dropout")
         if st is not None and rng.random() < st.spec.param(_P):
+            # the palm's rangefinder and its multizone sensor are one part: both drop out
             proximity = math.nan
+            changes["zones"] = np.full_like(s.zones, np.nan)
             st.hits += 1
         if f is not s.wrist_force or tq is not s.wrist_torque:
             changes["wrist_force"], changes["wrist_torque"] = f, tq

@@ -14,6 +14,7 @@ BADQACC/BADQPOS/BADQVEL warning counters are checked, so that a diverging simula
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass, field
 
 import mujoco
@@ -24,7 +25,7 @@ from adaptarm._schema import as_float
 from adaptarm.errors import ConfigError, SimulationError
 from adaptarm.models import constants as C
 from adaptarm.models.catalog import Catalog, load_catalog
-from adaptarm.models.robot import Q_READY, RobotConfig
+from adaptarm.models.robot import Q_READY, RobotConfig, palm_zone_directions
 from adaptarm.sim.gripper import GripperCommand, HandController
 from adaptarm.sim.render import CameraModel, Frame, Renderer, camera_model
 from adaptarm.sim.scenario import ObstacleSpec, Scenario
@@ -55,6 +56,11 @@ HOLD_STEPS = 20
 LOSE_STEPS = 50
 #: The rangefinder's reach [m]; farther (or nothing) reads as RANGE_MAX.
 RANGE_MAX = 1.0
+#: Zones of the palm's multizone distance sensor.
+ZONE_COUNT = C.PALM_ZONES_PER_SIDE**2
+#: Only geom group 0 (the cell and its objects) for the zones' rays: the robot's geoms are in
+#: group 2.
+_ZONE_GROUPS = np.array([1, 0, 0, 0, 0, 0], dtype=np.uint8)
 
 
 @dataclass(frozen=True)
@@ -76,6 +82,12 @@ class SensorReadings:
         ft_valid: False when the wrist F/T reading dropped out.
         fingers_valid: False when the fingertip reading dropped out.
         proximity_valid: False when the rangefinder reading dropped out.
+        zones: Distances [m] of the palm's multizone sensor along its zone rays
+            (:func:`~adaptarm.models.robot.palm_zone_directions`), RANGE_MAX where nothing is
+            in range; it sees past the robot's own body (the zones the fingers fill are masked
+            in the part). Updated every ``PALM_ZONES_PERIOD`` and held in between.
+        zones_time: Simulation time of the zones' latest update [s].
+        zones_valid: False when the zones' reading dropped out (all NaN).
     """
 
     time: float
@@ -90,6 +102,9 @@ class SensorReadings:
     ft_valid: bool = True
     fingers_valid: bool = True
     proximity_valid: bool = True
+    zones: FloatArray = field(default_factory=lambda: np.full(ZONE_COUNT, RANGE_MAX))
+    zones_time: float = 0.0
+    zones_valid: bool = True
 
 
 @dataclass
@@ -185,6 +200,17 @@ class World:
         self.model, self.index = compile_scene(spec, scenario)
         self.data = mujoco.MjData(self.model)
         self.rng = np.random.default_rng(seed)
+        # the zones' noise and dropouts draw from their own stream, which leaves every other
+        # reading's draws as they were before the sensor existed
+        self._zones_rng = np.random.default_rng([0 if seed is None else seed, 1])
+        self._zone_dirs = palm_zone_directions()
+        self._zone_site = self.model.site(C.RANGE_SITE).id
+        self._zone_vec = np.zeros(3 * ZONE_COUNT)
+        self._zone_geom = np.zeros(ZONE_COUNT, dtype=np.int32)
+        self._zone_dist = np.zeros(ZONE_COUNT)
+        self._zones = np.full(ZONE_COUNT, RANGE_MAX)
+        self._zones_valid = True
+        self._zones_time = -math.inf
         self._nominal_damping = self.model.dof_damping.copy()
         self._nominal_frictionloss = self.model.dof_frictionloss.copy()
         self._nominal_gear = self.model.actuator_gear[:, 0].copy()
@@ -275,6 +301,8 @@ class World:
         """
         if seed is not None:
             self.rng = np.random.default_rng(seed)
+            self._zones_rng = np.random.default_rng([seed, 1])
+        self._zones_time = -math.inf
         self.episode = episode
         self._apply_wear(episode)
         mujoco.mj_resetData(self.model, self.data)  # also clears xfrc_applied
@@ -610,6 +638,8 @@ class World:
             fingers[:] = np.nan
         if not prox_ok:
             proximity = float("nan")
+        if not self.time < self._zones_time + C.PALM_ZONES_PERIOD - 1e-9:
+            self._update_zones()
         return SensorReadings(
             time=self.time,
             q=q,
@@ -623,7 +653,40 @@ class World:
             ft_valid=ft_ok,
             fingers_valid=fingers_ok,
             proximity_valid=prox_ok,
+            zones=self._zones.copy(),
+            zones_time=self._zones_time,
+            zones_valid=self._zones_valid,
         )
+
+    def _update_zones(self) -> None:
+        """A new reading of the palm's zones: one ray per zone from the rangefinder's site."""
+        d, noise = self.data, self.scenario.disturbances.sensors
+        R = d.site_xmat[self._zone_site].reshape(3, 3)
+        self._zone_vec[:] = (self._zone_dirs @ R.T).ravel()
+        mujoco.mj_multiRay(
+            self.model,
+            d,
+            d.site_xpos[self._zone_site],
+            self._zone_vec,
+            _ZONE_GROUPS,
+            1,
+            -1,
+            self._zone_geom,
+            self._zone_dist,
+            None,
+            ZONE_COUNT,
+            RANGE_MAX,
+        )
+        zones = np.where(self._zone_geom < 0, RANGE_MAX, np.minimum(self._zone_dist, RANGE_MAX))
+        rng = self._zones_rng
+        if noise.range_std > 0:
+            zones = np.clip(zones + rng.normal(0.0, noise.range_std, ZONE_COUNT), 0.0, RANGE_MAX)
+        p = noise.dropout_probability
+        self._zones_valid = not (p > 0 and rng.random() < p)
+        if not self._zones_valid:
+            zones = np.full(ZONE_COUNT, np.nan)
+        self._zones = zones
+        self._zones_time = self.time
 
     # ------------------------------------------------------------------ cameras
     def _renderer(self, width: int, height: int) -> Renderer:

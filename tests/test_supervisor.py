@@ -26,6 +26,8 @@ from adaptarm.sim.world import World
 
 #: When the hand is over the single wood block of the push tests, fingers down [s].
 PUSH_UNDER_HAND = 3.0
+#: When a push of the same block drives it into an open finger during the descent [s].
+PUSH_INTO_FINGER = 2.6
 
 
 @pytest.fixture(scope="module")
@@ -233,12 +235,14 @@ def test_a_noisy_wrist_sensor_does_not_stop_the_guarded_moves(tmp_path):
 def test_an_object_pushed_away_under_the_hand_is_missed_by_the_rangefinder_and_followed(
     tmp_path,
 ):
-    """A push while the fingers hide the block: the rangefinder sees it leave.
+    """A push while the fingers hide the block: the palm's zones see it leave.
 
-    The palm's rangefinder stops reading the block's top (``object_left``), the hand opens and
-    the wrist camera finds the block from above: the corrected command follows within 1 s of
-    the block being 1 cm off (the look after a failed grasp took 4 s), the attempt goes on and
-    the block is delivered with one attempt per object.
+    A zone that saw the block's top reads past it (``object_left``): in the same step the
+    hand opens and goes for the pre-grasp 1.5 cm away from that zone (``target_moved``, stage
+    ``zones``), and the wrist camera follows the block from there. The corrected command comes
+    0.55 s after the block was 1 cm off (0.66 s when the centre rangefinder alone watched,
+    which needs the block to move half its width; the look after a failed grasp took 4 s); the
+    attempt goes on and the block is delivered with one attempt per object.
     """
     data = load_scenario("default").to_dict()
     block = next(o for o in data["objects"] if o["name"] == "wood_block")
@@ -259,13 +263,47 @@ def test_an_object_pushed_away_under_the_hand_is_missed_by_the_rangefinder_and_f
     assert left, "the push did not happen under the hand: move PUSH_UNDER_HAND"
     moved = [e for e in events if e["event"] == "target_moved" and e["t"] >= left[0]["t"]]
     assert moved, [e["event"] for e in events]
-    assert moved[0]["t"] - left[0]["t"] < 0.1
-    assert moved[0]["stage"] == "lost"
-    assert moved[0]["reaction_latency_graded"] < 1.0
+    assert moved[0]["t"] == left[0]["t"]
+    assert moved[0]["stage"] == "zones"
+    assert moved[0]["reaction_latency_graded"] < 0.6
+    # the camera's corrections from the pre-grasp follow within 100 ms each
+    assert all(e["reaction_latency_graded"] < 0.1 for e in moved[1:4]), moved[1:4]
     assert not [e for e in events if e["event"] == "grasp_failed"]
     end = next(e for e in events if e["event"] == "episode_end")
     assert end["failed"] == 0 and end["delivered"] == 1, end
     assert result.safety_violations == 0
+
+
+def test_an_object_pushed_into_a_finger_is_followed_from_the_pre_grasp(tmp_path):
+    """A push that drives the block into an open finger during the descent.
+
+    The wrist guard stops the descent (``descent_contact``); backing up to the pre-grasp, the
+    cameras see the block 1 cm off and the descent starts anew on it: the first correction
+    comes within 100 ms of the block being 1 cm off (the failed attempt and the retry's look
+    took 2.6 s), and no attempt fails.
+    """
+    data = load_scenario("default").to_dict()
+    block = next(o for o in data["objects"] if o["name"] == "wood_block")
+    block["pushes"] = [{"time": PUSH_INTO_FINGER, "velocity": [0.04, 0.0], "duration": 1.5}]
+    data["objects"] = [block]
+    data["randomize"] = {"position": 0.0, "yaw": 0.0}
+    result = run(
+        scenario_from_dict(data),
+        episodes=1,
+        seed=0,
+        out=tmp_path,
+        perception_factory=OraclePerception,
+        supervisor_config={"max_attempts": 1},
+    )
+    events = read_events(tmp_path / "events.jsonl")
+    contact = [e for e in events if e["event"] == "descent_contact"]
+    assert contact, "the push did not drive the block into a finger: move PUSH_INTO_FINGER"
+    moved = [e for e in events if e["event"] == "target_moved" and e["t"] >= contact[0]["t"]]
+    assert moved and moved[0]["reaction_latency_graded"] < 0.1, moved[:1]
+    assert not [e for e in events if e["event"] == "grasp_failed"]
+    end = next(e for e in events if e["event"] == "episode_end")
+    assert end["delivered"] == 1, end
+    assert result.safety_violations == 0 and result.damaged_objects == 0
 
 
 def _tiny_supervisor_and_block(position):

@@ -114,6 +114,52 @@ def test_proximity_sees_the_table_below_the_hand(default_world):
     assert -1e-6 <= hit_z <= 0.13
 
 
+def test_the_palm_zones_see_the_cell_past_the_robot_and_update_at_their_rate(default_world):
+    """Each zone's distance is that of its ray from the palm to the cell, never to the hand.
+
+    Checked against MuJoCo's own ray cast (all geoms) zone by zone: where that ray first meets
+    the robot (a finger, with the hand open over the table), the zone reads farther, past it.
+    Between updates (60 Hz) a reading is held; a dropout makes every zone NaN.
+    """
+    from adaptarm.models.robot import palm_zone_directions
+
+    world = default_world
+    world.reset(seed=0, randomize=False)
+    s = world.sensors()
+    site = world.model.site(C.RANGE_SITE).id
+    origin = world.data.site_xpos[site].copy()
+    R = world.data.site_xmat[site].reshape(3, 3)
+    dirs = palm_zone_directions() @ R.T
+    assert s.zones.shape == (C.PALM_ZONES_PER_SIDE**2,) and s.zones_valid
+    geom = np.zeros(1, dtype=np.int32)
+    for i, u in enumerate(dirs):
+        d_all = mujoco.mj_ray(world.model, world.data, origin, u, None, 1, -1, geom)
+        if d_all >= 0 and not world._geom_is_robot[geom[0]]:
+            assert s.zones[i] == pytest.approx(d_all, abs=1e-9)
+        else:
+            assert s.zones[i] > max(d_all, 0.0)
+        hit_z = origin[2] + s.zones[i] * u[2]
+        assert -1e-6 <= hit_z <= 0.13  # the table or an object's top
+    # 60 Hz: the next steps hold the reading, then a new one comes
+    world.step(np.zeros(7))
+    assert world.sensors().zones_time == s.zones_time
+    for _ in range(int(C.PALM_ZONES_PERIOD / world.timestep) + 1):
+        world.step(np.zeros(7))
+    assert world.sensors().zones_time > s.zones_time
+    base = load_scenario("default")
+    noise = SensorNoiseSpec(dropout_probability=0.5)
+    scenario = dataclasses.replace(base, disturbances=DisturbanceSpec(sensors=noise))
+    with World(scenario, seed=3) as noisy:
+        readings = []
+        for _ in range(400):
+            noisy.step(np.zeros(7))
+            readings.append(noisy.sensors())
+    updates = {r.zones_time: r for r in readings}.values()
+    dropped = [r for r in updates if not r.zones_valid]
+    assert 0.25 < len(dropped) / len(updates) < 0.75
+    assert all(np.isnan(r.zones).all() for r in dropped)
+
+
 def test_gripper_squeezes_with_the_commanded_force(default_world):
     """A grasp closes to the object and each pad then presses with the commanded force."""
     world = default_world
