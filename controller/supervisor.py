@@ -118,8 +118,10 @@ LEFT_STEPS = 5
 RESIDUAL_SQUEEZE_FRACTION = 0.5
 #: How far [m] from where the rangefinder lost it the wrist camera looks for the object.
 LOST_RADIUS = 0.12
-#: How far [m] outside an estimate's footprint a palm zone's hit still counts as on the object.
-ZONE_FOOTPRINT_GROW = 0.01
+#: How far [m] inside an estimate's footprint a palm zone's hit must be to count as on the
+#: object: not on a neighbour's top beside it (a neighbour's ray, moving inward as the hand
+#: descends, would pass over the gap to the table), within perception's ~4 mm error.
+ZONE_FOOTPRINT_INSET = 0.004
 #: How far [m] the palm zones' first answer to an object leaving moves the target: the zones
 #: lose it once its edge has passed one of them (0.5–2 cm of motion), and the wrist camera
 #: refines the estimate from the pre-grasp.
@@ -586,7 +588,7 @@ def neighbour_of(est: Any) -> Neighbour:
 
 
 def _in_footprint(est: Any, xy: FloatArray, grow: float) -> npt.NDArray[np.bool_]:
-    """Which points (N, 2) lie over an estimate's footprint grown by ``grow`` [m]."""
+    """Which points (N, 2) lie over an estimate's footprint grown by ``grow`` [m] (< 0: shrunk)."""
     d = np.asarray(xy, dtype=np.float64) - np.asarray(est.position, dtype=np.float64)[:2]
     if est.shape == Shape.BOX or (est.shape == Shape.CYLINDER and est.lying):
         c, s = math.cos(est.yaw), math.sin(est.yaw)
@@ -2499,13 +2501,13 @@ class Supervisor:
         """A check on each reading: True once the palm's zones show the object leaving.
 
         The multizone sensor beside the rangefinder looks down through the open hand with a
-        4 × 4 grid of rays (60° across). A zone that has seen the object's top (a hit within
-        ``ZONE_FOOTPRINT_GROW`` of its footprint, no deeper than the rangefinder's margin below
-        its top) and then reads past it, deeper by more than that margin, has lost it: the
-        object's edge has crossed that ray. Descending only moves the rays' footprints inward,
-        over the top, so a still object never makes a zone lose it. The centre ray's
-        rangefinder needs the object to move half its width; a zone near the edge sees
-        0.5–2 cm of motion, at the zones' 60 Hz. On True, ``self._zone_shift`` is the
+        4 × 4 grid of rays (60° across). A zone that has seen the object's top (a hit
+        ``ZONE_FOOTPRINT_INSET`` inside its footprint, no deeper than the rangefinder's margin
+        below its top) and then reads past it, deeper by more than that margin, has lost it:
+        the object's edge has crossed that ray. Descending only moves the rays inward, toward
+        the hand's axis over the object, so a still object never makes a zone lose it. The
+        centre ray's rangefinder needs the object to move half its width; a zone near the
+        edge sees 0.5–2 cm of motion, at the zones' 60 Hz. On True, ``self._zone_shift`` is the
         ``ZONE_SHIFT`` step away from the zones that lost it, toward those that still see it.
         """
         io = self._io
@@ -2526,7 +2528,9 @@ class Supervisor:
             R = pose.rotation
             origin = pose.translation + R[:, 2] * (C.RANGE_SITE_Z - C.HAND_TCP_Z)
             hits = origin + r.zones[:, None] * (dirs @ R.T)
-            on = (hits[:, 2] > top - margin) & _in_footprint(est, hits[:, :2], ZONE_FOOTPRINT_GROW)
+            on = (hits[:, 2] > top - margin) & _in_footprint(
+                est, hits[:, :2], -ZONE_FOOTPRINT_INSET
+            )
             lost = [i for i in seen if hits[i, 2] < top - margin]
             for i in np.flatnonzero(on):
                 seen[int(i)] = hits[i, :2].copy()
