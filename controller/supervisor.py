@@ -674,10 +674,17 @@ def foreign_objects(
 
 
 def _same_form(a: Any, b: Any) -> bool:
-    """Whether two estimates could be one object: shape, lying, dimensions (30 % or 1 cm)."""
+    """Whether two estimates could be one object: shape, lying, dimensions (30 % or 1 cm).
+
+    A box's two horizontal sides are compared either way round (its size is reported along
+    its yaw, which a quarter turn swaps).
+    """
     if a.shape != b.shape or bool(a.lying) != bool(b.lying) or len(a.size) != len(b.size):
         return False
-    pairs = zip(a.size, b.size, strict=True)
+    sa, sb = list(a.size), list(b.size)
+    if a.shape == Shape.BOX:
+        sa[:2], sb[:2] = sorted(sa[:2]), sorted(sb[:2])
+    pairs = zip(sa, sb, strict=True)
     return all(abs(x - y) <= max(0.3 * max(x, y), 0.01) for x, y in pairs)
 
 
@@ -1557,7 +1564,8 @@ class Supervisor:
         if mode == "after_loss":
             # Only what can be one of the lost objects: seen between a bin's walls, a box
             # leaning on one was a 7 mm sliver (object_push, seed 2013), and a grasp planned
-            # on that put a pad on its top.
+            # on that put a pad on its top. (Taken with the wide pinch since `looks_leaning`,
+            # such a box still met a finger in the bin: it is left there.)
             foreign = [
                 e
                 for e in foreign

@@ -130,3 +130,9 @@ def test_re_identification_needs_the_same_form():
     assert not _same_form(upright, Est(Shape.CYLINDER, (0.049, 0.10), np.zeros(3), lying=True))
     assert not _same_form(upright, Est(Shape.CYLINDER, (0.049, 0.10), np.zeros(3)))
     assert not _same_form(upright, Est(Shape.SPHERE, (0.022,), np.zeros(3)))
+    # a box's size is along its yaw: a quarter turn of the estimate swaps its sides
+    box = Est(Shape.BOX, (0.04, 0.08, 0.06), np.zeros(3))
+    assert _same_form(box, Est(Shape.BOX, (0.081, 0.041, 0.06), np.zeros(3)))
+    assert not _same_form(box, Est(Shape.BOX, (0.081, 0.041, 0.09), np.zeros(3)))
+    # the sliver of that box leaning on a wall is not its form
+    assert not _same_form(box, Est(Shape.BOX, (0.0604, 0.0104, 0.0847), np.zeros(3)))
