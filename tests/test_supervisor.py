@@ -232,6 +232,27 @@ def test_a_noisy_wrist_sensor_does_not_stop_the_guarded_moves(tmp_path):
     assert result.safety_violations == 0 and result.damaged_objects == 0
 
 
+def _pushed_block(push_time: float, out: Path):
+    """The wooden block alone, pushed at 4 cm/s along x from ``push_time`` for 1.5 s.
+
+    One oracle-perception episode with one attempt per object: (result, events).
+    """
+    data = load_scenario("default").to_dict()
+    block = next(o for o in data["objects"] if o["name"] == "wood_block")
+    block["pushes"] = [{"time": push_time, "velocity": [0.04, 0.0], "duration": 1.5}]
+    data["objects"] = [block]
+    data["randomize"] = {"position": 0.0, "yaw": 0.0}
+    result = run(
+        scenario_from_dict(data),
+        episodes=1,
+        seed=0,
+        out=out,
+        perception_factory=OraclePerception,
+        supervisor_config={"max_attempts": 1},
+    )
+    return result, read_events(out / "events.jsonl")
+
+
 def test_an_object_pushed_away_under_the_hand_is_missed_by_the_rangefinder_and_followed(
     tmp_path,
 ):
@@ -244,21 +265,7 @@ def test_an_object_pushed_away_under_the_hand_is_missed_by_the_rangefinder_and_f
     which needs the block to move half its width; the look after a failed grasp took 4 s); the
     attempt goes on and the block is delivered with one attempt per object.
     """
-    data = load_scenario("default").to_dict()
-    block = next(o for o in data["objects"] if o["name"] == "wood_block")
-    block["pushes"] = [{"time": PUSH_UNDER_HAND, "velocity": [0.04, 0.0], "duration": 1.5}]
-    data["objects"] = [block]
-    data["randomize"] = {"position": 0.0, "yaw": 0.0}
-    scenario = scenario_from_dict(data)
-    result = run(
-        scenario,
-        episodes=1,
-        seed=0,
-        out=tmp_path,
-        perception_factory=OraclePerception,
-        supervisor_config={"max_attempts": 1},
-    )
-    events = read_events(tmp_path / "events.jsonl")
+    result, events = _pushed_block(PUSH_UNDER_HAND, tmp_path)
     left = [e for e in events if e["event"] == "object_left"]
     assert left, "the push did not happen under the hand: move PUSH_UNDER_HAND"
     moved = [e for e in events if e["event"] == "target_moved" and e["t"] >= left[0]["t"]]
@@ -282,20 +289,7 @@ def test_an_object_pushed_into_a_finger_is_followed_from_the_pre_grasp(tmp_path)
     comes within 100 ms of the block being 1 cm off (the failed attempt and the retry's look
     took 2.6 s), and no attempt fails.
     """
-    data = load_scenario("default").to_dict()
-    block = next(o for o in data["objects"] if o["name"] == "wood_block")
-    block["pushes"] = [{"time": PUSH_INTO_FINGER, "velocity": [0.04, 0.0], "duration": 1.5}]
-    data["objects"] = [block]
-    data["randomize"] = {"position": 0.0, "yaw": 0.0}
-    result = run(
-        scenario_from_dict(data),
-        episodes=1,
-        seed=0,
-        out=tmp_path,
-        perception_factory=OraclePerception,
-        supervisor_config={"max_attempts": 1},
-    )
-    events = read_events(tmp_path / "events.jsonl")
+    result, events = _pushed_block(PUSH_INTO_FINGER, tmp_path)
     contact = [e for e in events if e["event"] == "descent_contact"]
     assert contact, "the push did not drive the block into a finger: move PUSH_INTO_FINGER"
     moved = [e for e in events if e["event"] == "target_moved" and e["t"] >= contact[0]["t"]]
