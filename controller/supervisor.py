@@ -587,19 +587,19 @@ def neighbour_of(est: Any) -> Neighbour:
     )
 
 
-def _in_footprint(est: Any, xy: FloatArray, grow: float) -> npt.NDArray[np.bool_]:
-    """Which points (N, 2) lie over an estimate's footprint grown by ``grow`` [m] (< 0: shrunk)."""
-    d = np.asarray(xy, dtype=np.float64) - np.asarray(est.position, dtype=np.float64)[:2]
-    if est.shape == Shape.BOX or (est.shape == Shape.CYLINDER and est.lying):
-        c, s = math.cos(est.yaw), math.sin(est.yaw)
-        u = c * d[:, 0] + s * d[:, 1]
-        v = -s * d[:, 0] + c * d[:, 1]
-        if est.shape == Shape.BOX:
-            hx, hy = 0.5 * est.size[0], 0.5 * est.size[1]
-        else:  # a lying cylinder's axis is its x axis
-            hx, hy = 0.5 * est.size[1], est.size[0]
-        return (np.abs(u) <= hx + grow) & (np.abs(v) <= hy + grow)
-    return np.hypot(d[:, 0], d[:, 1]) <= est.size[0] + grow
+def _in_footprint(n: Neighbour, xy: FloatArray, grow: float) -> npt.NDArray[np.bool_]:
+    """Which points (N, 2) lie over a footprint (:func:`neighbour_of`) grown by ``grow`` [m].
+
+    ``grow`` < 0 shrinks it.
+    """
+    d = np.asarray(xy, dtype=np.float64) - n.position[:2]
+    if n.half_extents is None:
+        return np.hypot(d[:, 0], d[:, 1]) <= n.radius + grow
+    c, s = math.cos(n.yaw), math.sin(n.yaw)
+    u = c * d[:, 0] + s * d[:, 1]
+    v = -s * d[:, 0] + c * d[:, 1]
+    hx, hy = n.half_extents
+    return (np.abs(u) <= hx + grow) & (np.abs(v) <= hy + grow)
 
 
 def bin_walls(b: BinSpec) -> list[Neighbour]:
@@ -2472,7 +2472,7 @@ class Supervisor:
         margin = max(0.5 * height, 0.01)
         above_tcp = C.HAND_TCP_Z - C.RANGE_SITE_Z
         count = [0]
-        zones = self._zone_watch(est)
+        zones = self._zone_watch(est, margin)
         self._zone_shift = None
 
         def left() -> bool:
@@ -2505,7 +2505,7 @@ class Supervisor:
         self._event("target_moved", moved=float(np.linalg.norm(shift)), latency=0.0, stage="zones")
         return moved, regrasp
 
-    def _zone_watch(self, est: Any) -> Callable[[Any], bool]:
+    def _zone_watch(self, est: Any, margin: float) -> Callable[[Any], bool]:
         """A check on each reading: True once the palm's zones show the object leaving.
 
         The multizone sensor beside the rangefinder looks down through the open hand with a
@@ -2517,14 +2517,12 @@ class Supervisor:
         centre ray's rangefinder needs the object to move half its width; a zone near the
         edge sees 0.5–2 cm of motion, at the zones' 60 Hz. On True, ``self._zone_shift`` is the
         ``ZONE_SHIFT`` step away from the zones that lost it, toward those that still see it.
+        ``margin`` [m] is the rangefinder watch's (`_left_watch`).
         """
-        io = self._io
-        assert io is not None
         dirs = palm_zone_directions()
-        height = object_height(est.shape, est.size, est.lying)
-        top = float(est.position[2]) + 0.5 * height
-        margin = max(0.5 * height, 0.01)
-        centre = np.asarray(est.position, dtype=np.float64)[:2]
+        footprint = neighbour_of(est)
+        top = footprint.top
+        centre = footprint.position[:2]
         seen: dict[int, FloatArray] = {}  # zone → its latest hit on the object (xy)
         last = [-math.inf]
 
@@ -2537,7 +2535,7 @@ class Supervisor:
             origin = pose.translation + R[:, 2] * (C.RANGE_SITE_Z - C.HAND_TCP_Z)
             hits = origin + r.zones[:, None] * (dirs @ R.T)
             on = (hits[:, 2] > top - margin) & _in_footprint(
-                est, hits[:, :2], -ZONE_FOOTPRINT_INSET
+                footprint, hits[:, :2], -ZONE_FOOTPRINT_INSET
             )
             lost = [i for i in seen if hits[i, 2] < top - margin]
             for i in np.flatnonzero(on):

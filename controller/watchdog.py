@@ -27,7 +27,7 @@ fingertips                no force while the hand squeezes     invalid for the r
                           something (width steady above 3 mm   episode: the width decides
                           for ``squeeze_time``)
                           (``W_FINGERS_IMPLAUSIBLE``)
-proximity, palm zones      non-finite (``W_PROXIMITY_*``)       marked invalid
+proximity, palm zones     non-finite (``W_PROXIMITY_*``)       marked invalid
 torque command            non-finite or beyond 2 τmax          the last good command for this
                           (``W_COMMAND_INVALID``)              tick; persistent: safe stop
 joint tracking            reference − measured > limit for     safe stop

@@ -209,6 +209,7 @@ class World:
         self._zone_geom = np.zeros(ZONE_COUNT, dtype=np.int32)
         self._zone_dist = np.zeros(ZONE_COUNT)
         self._zones = np.full(ZONE_COUNT, RANGE_MAX)
+        self._zones.setflags(write=False)
         self._zones_valid = True
         self._zones_time = -math.inf
         self._nominal_damping = self.model.dof_damping.copy()
@@ -653,7 +654,7 @@ class World:
             ft_valid=ft_ok,
             fingers_valid=fingers_ok,
             proximity_valid=prox_ok,
-            zones=self._zones.copy(),
+            zones=self._zones,  # read-only, and replaced (not changed) by each update
             zones_time=self._zones_time,
             zones_valid=self._zones_valid,
         )
@@ -685,6 +686,7 @@ class World:
         self._zones_valid = not (p > 0 and rng.random() < p)
         if not self._zones_valid:
             zones = np.full(ZONE_COUNT, np.nan)
+        zones.setflags(write=False)
         self._zones = zones
         self._zones_time = self.time
 
