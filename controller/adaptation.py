@@ -250,8 +250,9 @@ class JointFrictionEstimator:
         det = self._a11 * self._a22 - self._a12 * self._a12
         c = (self._a22 * self._y1 - self._a12 * self._y2) / det
         b = (self._a11 * self._y2 - self._a12 * self._y1) / det
-        self.coulomb = np.where(ok, np.clip(c, 0.0, cfg.coulomb_max), self.coulomb)
-        self.viscous = np.where(ok, np.clip(b, 0.0, cfg.viscous_max), self.viscous)
+        # np.minimum/np.maximum: np.clip's numbers (NaN included) without its wrapper's cost
+        self.coulomb = np.where(ok, np.minimum(np.maximum(c, 0.0), cfg.coulomb_max), self.coulomb)
+        self.viscous = np.where(ok, np.minimum(np.maximum(b, 0.0), cfg.viscous_max), self.viscous)
 
     def compensation(self, v_ref: FloatArray) -> FloatArray:
         """The feed-forward [N m] for the reference velocities ``v_ref`` (0 when disabled)."""

@@ -230,6 +230,29 @@ class _Stream:
     v: FloatArray | None = None
     a: FloatArray | None = None
     tau: FloatArray | None = None
+    #: The configuration where the TCP was last computed, inside the workspace, and how far
+    #: [m] it then was from the workspace's boundary (see ``SafetyMonitor._tcp_checks``).
+    anchor: FloatArray | None = None
+    room: float = 0.0
+
+
+def _lever_arms(model: pin.Model, tcp_frame: int) -> FloatArray:
+    """Each arm joint's largest distance [m] from its axis to the TCP, bounded by chain length.
+
+    The joints are a serial chain (joint k's parent is joint k − 1) and the TCP frame hangs on
+    the last arm joint: the TCP is no farther from joint j's origin, and so from its axis, than
+    the sum of the joint offsets after j and the TCP's offset from the last joint.
+    """
+    frame = model.frames[tcp_frame]
+    last = int(frame.parentJoint)
+    if list(model.parents)[1 : last + 1] != list(range(last)):
+        raise ConfigError("the arm is not a serial chain", field="model", value=model.name)
+    length = float(np.linalg.norm(frame.placement.translation))
+    lever = np.empty(last)
+    for j in range(last, 0, -1):  # pinocchio's joint j is the arm's joint j
+        lever[j - 1] = length
+        length += float(np.linalg.norm(model.jointPlacements[j].translation))
+    return lever
 
 
 class SafetyMonitor:
@@ -257,6 +280,9 @@ class SafetyMonitor:
         self._data = self._model.createData()
         self._arm = arm_velocity_indices(self._model)
         self._tcp_frame = self._model.getFrameId(C.TCP_FRAME)
+        self._lever = _lever_arms(self._model, self._tcp_frame)
+        # strictly below the limit by more than any rounding of the exact computation
+        self._speed_ok = limits.tcp_speed_max * (1.0 + self.config.rtol) * (1.0 - 1e-9)
         self._q = pin.neutral(self._model)
         self._v = np.zeros(self._model.nv)
         margin = self.config.position_margin
@@ -362,7 +388,29 @@ class SafetyMonitor:
         )
         return 1
 
-    def _tcp_checks(self, t: float, source: str, q: FloatArray, v: FloatArray) -> int:
+    def _tcp_checks(
+        self, t: float, source: str, q: FloatArray, v: FloatArray, stream: _Stream
+    ) -> int:
+        """TCP speed and workspace; computed only where a bound cannot rule a violation out.
+
+        A revolute joint moves the TCP at most as fast as the TCP's distance from its axis
+        times its speed, and that distance is at most the chain's length from the joint to the
+        TCP (``_lever``). So the TCP is no faster than ``lever · |v|``, and it has moved no
+        farther than ``lever · |q - anchor|`` from where it was last computed. While the first
+        is under the limit and the second under the distance that then lay between the TCP
+        and the workspace's boundary, neither check can fail, and the forward kinematics (two
+        per physics step, a third of the monitor's time) is skipped; otherwise both checks
+        run exactly, as always. The verdicts and the violations recorded are the same.
+        """
+        anchor = stream.anchor
+        if anchor is not None:
+            lever = self._lever
+            if (
+                float(lever @ np.abs(v)) < self._speed_ok
+                and float(lever @ np.abs(q - anchor)) < stream.room
+            ):
+                return 0
+        stream.anchor = None
         self._q[self._arm] = q
         self._v[self._arm] = v
         pin.forwardKinematics(self._model, self._data, self._q, self._v)
@@ -390,6 +438,10 @@ class SafetyMonitor:
         radius = math.hypot(x, y)
         x0, y0, z0, x1, y1, z1 = self._ws_box
         if radius <= ws.radius and x0 <= x <= x1 and y0 <= y <= y1 and z0 <= z <= z1:
+            stream.anchor = q.copy()
+            # less a nanometre: more than the rounding of the exact position
+            stream.room = min(ws.radius - radius, x - x0, x1 - x, y - y0, y1 - y, z - z0, z1 - z)
+            stream.room -= 1e-9
             return n
         outside = [
             f"{axis} {'≥' if bound == 'lo' else '≤'} {lim:.3f} m"
@@ -564,7 +616,7 @@ class SafetyMonitor:
         stream = self._streams[source]
         if self._quick(stream, t, qa, va, aa, ta, derive):
             if qa is not None and va is not None:
-                return self._tcp_checks(t, source, qa, va)
+                return self._tcp_checks(t, source, qa, va, stream)
             return 0
         if not self._finite(t, source, q=qa, v=va, a=aa, tau=ta):
             self._streams[source] = _Stream()
@@ -578,9 +630,9 @@ class SafetyMonitor:
             n += self._joint_limit("acceleration", t, source, aa, self.limits.a_max)
         if ta is not None:
             n += self._joint_limit("torque", t, source, ta, self.limits.tau_max)
-        n += self._differences(self._streams[source], t, source, va, aa, ta, derive)
+        n += self._differences(stream, t, source, va, aa, ta, derive)
         if qa is not None and va is not None:
-            n += self._tcp_checks(t, source, qa, va)
+            n += self._tcp_checks(t, source, qa, va, stream)
         return n
 
     def check_grip(self, t: float, force: float, crush_force: float | None = None) -> int:

@@ -229,6 +229,7 @@ class Watchdog:
     ) -> None:
         self.config = config or WatchdogConfig()
         self.tau_max = np.asarray(tau_max, dtype=np.float64)
+        self._command_max = 2.0 * self.tau_max  # a larger command is implausible
         self.on_event = on_event
         self.clock = clock or (lambda: 0.0)
         self.arm: Any = None
@@ -256,6 +257,7 @@ class Watchdog:
         self.gripper: Any = None
         self._squeeze: tuple[float, float] | None = None  # (since [s], width [m])
         self._fingers_distrusted = False
+        self._zones_checked: tuple[Any, bool] = (None, True)  # (the reading, its verdict)
 
     def bind(self, arm: Any) -> None:
         """Watch this :class:`~adaptarm.controller.arm.ArmController` (tracking, MPC, deadline)."""
@@ -270,7 +272,9 @@ class Watchdog:
 
     def _flag(self, stream: str, code: str | None, **detail: Any) -> None:
         """Set a stream's health; an onset or a recovery is an event."""
-        st = self._streams.setdefault(stream, _Stream())
+        st = self._streams.get(stream)  # not setdefault: a _Stream per call, 7 calls a step
+        if st is None:
+            st = self._streams[stream] = _Stream()
         if code == st.code:
             return
         now = self.clock()
@@ -313,13 +317,8 @@ class Watchdog:
         fresh = self._last_s is None or s.time > self._last_s.time
         q_moved = self._last_s is not None and s.q.tolist() != self._last_s.q.tolist()
         if s.ft_valid:
-            code = self._check_values(
-                "ft",
-                np.concatenate([s.wrist_force, s.wrist_torque]),
-                cfg.force_max,
-                fresh,
-                q_moved,
-            )
+            ft = s.wrist_force.tolist() + s.wrist_torque.tolist()
+            code = self._check_values("ft", ft, cfg.force_max, fresh, q_moved)
             if code is not None:
                 changes["ft_valid"] = False
                 changes["wrist_force"] = np.full(3, np.nan)
@@ -351,8 +350,13 @@ class Watchdog:
                 changes["proximity"] = math.nan
         if getattr(s, "zones_valid", False):
             zones = s.zones
-            ok = bool(np.isfinite(zones).all() and zones.min() >= 0.0)
-            self._flag("zones", None if ok else "W_PROXIMITY_NONFINITE")
+            # Each new reading is a new (read-only) array, held for several physics steps: one
+            # that was checked already gets the same verdict (and its flag is already set).
+            if zones is not self._zones_checked[0]:
+                ok = bool(np.isfinite(zones).all() and zones.min() >= 0.0)
+                self._zones_checked = (zones, ok)
+                self._flag("zones", None if ok else "W_PROXIMITY_NONFINITE")
+            ok = self._zones_checked[1]
             if not ok:
                 changes["zones_valid"] = False
                 changes["zones"] = np.full_like(zones, np.nan)
@@ -389,7 +393,7 @@ class Watchdog:
     def _check_values(
         self,
         stream: str,
-        x: FloatArray,
+        x: FloatArray | list[float],
         hi: float,
         fresh: bool,
         q_moved: bool,
@@ -402,7 +406,7 @@ class Watchdog:
         code: str | None = None
         # Plain floats: for a handful of values, twice per physics step, Python's comparisons
         # cost a fraction of numpy's per-call overhead.
-        xs = np.asarray(x, dtype=np.float64).tolist()
+        xs = x if isinstance(x, list) else np.asarray(x, dtype=np.float64).tolist()
         if not all(math.isfinite(v) for v in xs):
             code = prefix + "_NONFINITE"
         elif any(abs(v) > hi for v in xs) or (low is not None and any(v < low for v in xs)):
@@ -582,7 +586,7 @@ class Watchdog:
         """
         tau = np.asarray(tau, dtype=np.float64)
         ok = tau.shape == (7,) and bool(np.isfinite(tau).all())
-        ok = ok and bool(np.all(np.abs(tau) <= 2.0 * self.tau_max))
+        ok = ok and bool((np.abs(tau) <= self._command_max).all())
         if ok:
             self._bad_commands = 0
             self._flag("command", None)
@@ -609,7 +613,7 @@ class Watchdog:
             return
         ref = arm.reference
         if ref is not None:
-            error = float(np.max(np.abs(np.asarray(ref[0]) - s.q)))
+            error = float(np.abs(np.asarray(ref[0]) - s.q).max())
             if error > cfg.tracking_error:
                 if self._tracking_since is None:
                     self._tracking_since = t
@@ -666,9 +670,9 @@ class Watchdog:
             since = self._gain_off_since
             off = since is not None and t - since >= cfg.gain_time
             code = "W_ACTUATOR_GAIN" if off else None
-            if code != self._streams.get("actuators", _Stream()).code:
+            if code != getattr(self._streams.get("actuators"), "code", None):
                 self._flag("actuators", code, gains=[round(float(g), 3) for g in gains])
-            if float(np.min(gains)) < cfg.gain_stop:
+            if float(gains.min()) < cfg.gain_stop:
                 if self._weak_since is None:
                     self._weak_since = t
                     self._flag(

@@ -139,8 +139,8 @@ class ObjectState:
 
 @dataclass
 class _ObjectFlags:
-    grip_steps: int = 0
-    free_steps: int = 0
+    grip_steps: int = 0  # steps in a row with both pads on it
+    free_steps: int = 0  # steps in a row with no pad on it, counted while held or gripped
     damaged: bool = False
     dropped: bool = False
     held: bool = False
@@ -550,6 +550,10 @@ class World:
         any_held = False
         pair_force: dict[int, float] = {}
         for k, flags in enumerate(self._flags):
+            if not (flags.held or flags.grip_steps) and k not in touching:
+                # Untouched and not in the hand: nothing below changes but its free count,
+                # which is read only while it is held (and restarts when both pads are on it).
+                continue
             pair_force.clear()
             pads = [False, False]
             on_floor = False
@@ -607,9 +611,9 @@ class World:
         d, rng = self.data, self.rng
         noise = self.scenario.disturbances.sensors
         adr = self._sensor_adr
-        q = d.qpos[self._arm_qpos].copy()
-        v = d.qvel[self._arm_dof].copy()
-        tau = d.qfrc_actuator[self._arm_dof].copy()
+        q = d.qpos[self._arm_qpos]  # index arrays: each of these is a copy already
+        v = d.qvel[self._arm_dof]
+        tau = d.qfrc_actuator[self._arm_dof]
         fingers = np.array(
             [d.sensordata[adr[C.SENSOR_LEFT_TOUCH]], d.sensordata[adr[C.SENSOR_RIGHT_TOUCH]]]
         )

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 import math
 
 import numpy as np
@@ -351,3 +352,92 @@ def test_fused_check_counts_what_the_separate_checks_count(seed, n, wild, kind):
     ]
     if wild == 0.0:
         assert passed == n  # a smooth stream inside the limits never needs the full checks
+
+
+# ---------------------------------------------------------------------- the TCP checks' bound
+_MODEL = build_pinocchio_model()
+_DATA = _MODEL.createData()
+_TCP = _MODEL.getFrameId(C.TCP_FRAME)
+
+
+def _tcp_state(q, v):
+    """The TCP's position (3) [m] and speed [m/s] at arm configuration ``q``, velocities ``v``."""
+    full_q, full_v = pin.neutral(_MODEL), np.zeros(_MODEL.nv)
+    full_q[:7], full_v[:7] = q, v
+    pin.forwardKinematics(_MODEL, _DATA, full_q, full_v)
+    pin.updateFramePlacement(_MODEL, _DATA, _TCP)
+    speed = pin.getFrameVelocity(_MODEL, _DATA, _TCP, pin.LOCAL_WORLD_ALIGNED).linear
+    return _DATA.oMf[_TCP].translation.copy(), float(np.linalg.norm(speed))
+
+
+@settings(max_examples=60, deadline=None)
+@given(seed=st.integers(0, 2**32 - 1))
+def test_the_lever_arms_bound_the_tcp_speed_and_its_travel(seed):
+    """``lever · |v|`` is at least the TCP speed, ``lever · |Δq|`` at least the TCP's travel."""
+    rng = np.random.default_rng(seed)
+    lever = SafetyMonitor()._lever
+    lim = PANDA_LIMITS
+    q0 = rng.uniform(lim.q_min, lim.q_max)
+    q1 = np.clip(q0 + rng.normal(0.0, rng.choice([0.01, 0.3]), 7), lim.q_min, lim.q_max)
+    v = rng.uniform(-lim.v_max, lim.v_max)
+    p0, speed = _tcp_state(q0, v)
+    p1, _ = _tcp_state(q1, v)
+    assert speed <= lever @ np.abs(v) + 1e-12
+    assert np.linalg.norm(p1 - p0) <= lever @ np.abs(q1 - q0) + 1e-12
+
+
+@settings(max_examples=30, deadline=None)
+@given(
+    seed=st.integers(0, 2**32 - 1),
+    radius_at=st.floats(0.1, 0.5),
+    speed_at=st.floats(0.9, 0.99),
+)
+def test_skipping_the_tcp_kinematics_changes_no_verdict(seed, radius_at, speed_at):
+    """Skipping the forward kinematics where the bound allows changes no count and no message.
+
+    The stream sweeps the arm through random configurations, every 50 steps toward a new
+    random velocity of up to q̇max or a twentieth of it. The workspace's radius and the TCP
+    speed limit are set to quantiles (``radius_at``, ``speed_at``) of the TCP's own radius
+    and speed along the stream, so that it crosses both limits, in both directions, and also
+    stays inside them for a while.
+    """
+    rng = np.random.default_rng(seed)
+    lim = PANDA_LIMITS
+    q = np.array(Q_READY) + rng.normal(0.0, 0.2, 7)
+    v = v_goal = np.zeros(7)
+    stream = []
+    for k in range(600):
+        if k % 50 == 0:
+            v_goal = (1.0 if k % 100 == 0 else 0.05) * lim.v_max * rng.uniform(-1.0, 1.0, 7)
+        v = v + np.clip(v_goal - v, -lim.a_max * DT, lim.a_max * DT)
+        q = np.clip(q + v * DT, 0.95 * lim.q_min, 0.95 * lim.q_max)
+        stream.append((q.copy(), v.copy()))
+    tcp = [_tcp_state(q, v) for q, v in stream]
+    radius = float(np.quantile([math.hypot(p[0], p[1]) for p, _ in tcp], radius_at))
+    limits = dataclasses.replace(
+        lim, tcp_speed_max=float(np.quantile([s for _, s in tcp], speed_at))
+    )
+    config = SafetyConfig(workspace=Workspace(radius=radius))
+    fast, exact = SafetyMonitor(limits, config=config), SafetyMonitor(limits, config=config)
+    exact._lever = np.full(7, np.inf)  # the bound never holds: every check computed
+    skipped = 0
+    computed = fast._tcp_checks
+
+    def counting(t, source, q, v, stream):
+        nonlocal skipped
+        skipped += stream.anchor is not None and fast._lever @ np.abs(v) < fast._speed_ok
+        return computed(t, source, q, v, stream)
+
+    fast._tcp_checks = counting  # type: ignore[method-assign]
+    for k, (q, v) in enumerate(stream):
+        for m in (fast, exact):
+            m.check_state(k * DT, q, v)
+            m.check_command(k * DT, q=q, v=v)
+        assert fast.report.counts == exact.report.counts
+    assert [x.message for x in fast.report.violations] == [
+        x.message for x in exact.report.violations
+    ]
+    counts = fast.report.counts
+    assert 0 < counts["workspace"] < 2 * len(stream)  # it crossed the boundary
+    assert 0 < counts["tcp_speed"] < 2 * len(stream)
+    assert skipped > 0
