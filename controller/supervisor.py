@@ -64,6 +64,7 @@ from adaptarm.controller.grasp import (
     closing_yaw_of,
     finger_clearance,
     footprint_gap,
+    graspable_widths,
     hand_clearance,
     looks_leaning,
     object_height,
@@ -129,6 +130,9 @@ ZONE_SHIFT = 0.015
 #: Largest distance [m] of a class-uncertain wrist detection from the tracked target for it to
 #: be the target (see ``Supervisor._tracked``); neighbours' centres are ≥ 4 cm away.
 WRIST_MATCH = 0.02
+#: Largest difference [m] between a box's two horizontal sides for it to count as square:
+#: either pinch fits alike, so a re-plan keeps the one in force (see ``Supervisor._plan_grasp``).
+SQUARE_TOLERANCE = 0.005
 
 #: The values of ``SupervisorConfig.look_in_bins``.
 LOOK_IN_BINS = ("never", "after_loss", "always")
@@ -688,6 +692,17 @@ def _same_form(a: Any, b: Any) -> bool:
     return all(abs(x - y) <= max(0.3 * max(x, y), 0.01) for x, y in pairs)
 
 
+def _squarish(est: Any) -> bool:
+    """Whether a box estimate's two horizontal sides agree within ``SQUARE_TOLERANCE``."""
+    return abs(float(est.size[0]) - float(est.size[1])) <= SQUARE_TOLERANCE
+
+
+def _axis_turn(a: float, b: float) -> float:
+    """The turn [rad] between two closing axes' yaws (a pinch is the same turned by π)."""
+    d = (a - b) % math.pi
+    return min(d, math.pi - d)
+
+
 def _similar_footprint(a: Any, b: Any) -> bool:
     """Whether two estimates' horizontal extents agree (30 % or 1 cm), whatever their shapes."""
     ea, eb = np.sort(_full_extents(a)[:2]), np.sort(_full_extents(b)[:2])  # yaw aside
@@ -810,6 +825,8 @@ class Supervisor:
         self._neighbours: list[Neighbour] = []
         #: Overhead track ids of the other objects when the target was chosen: never the target.
         self._other_tracks: set[int] = set()
+        #: The closing yaw [rad] of the grasp in force during an attempt, else None.
+        self._pinch_yaw: float | None = None
         self._q_lo = np.asarray(self.limits.q_min)
         self._q_hi = np.asarray(self.limits.q_max)
         #: Closest approach of each joint to its position limits over the episode [rad].
@@ -1288,6 +1305,17 @@ class Supervisor:
             if looks_leaning(est.shape, tuple(est.size), self.grasp_config.leaning_ratio):
                 # its vertical faces first, in the alternative attempt as well
                 candidates = [(1, None), (0, None)]
+            elif self._pinch_yaw is not None and _squarish(est):
+                # Which side is "narrower" is noise here, and a flip asks for a quarter turn
+                # of the wrist over the object: the MPC swept the hand 14 cm sideways at 8 cm
+                # over the table doing it, and a finger then landed on a glass sphere
+                # (`cluttered` seed 1006). The pinch in force goes first.
+                turn = [
+                    _axis_turn(yaw + offset, self._pinch_yaw)
+                    for _, offset in graspable_widths(est.shape, tuple(est.size), est.lying)
+                ]
+                # (the options that fit are a prefix of these, narrowest first)
+                candidates = sorted(candidates, key=lambda c: turn[c[0]])
         else:
             candidates = [(0, None)]
         best: tuple[float, Grasp] | None = None
@@ -1325,6 +1353,8 @@ class Supervisor:
         if best is None:
             assert error is not None
             raise error
+        if self._pinch_yaw is not None:
+            self._pinch_yaw = closing_yaw_of(best[1].T_grasp[:3, :3])
         return best[1]
 
     def _grip_force(self, est: Any, grasp: Grasp) -> float:
@@ -1698,6 +1728,14 @@ class Supervisor:
 
     # ------------------------------------------------------------------ phase 2
     def _grasp(self, est: Any, alternative: bool) -> Step[Grasp | None]:
+        """One attempt at ``est``: its re-plans keep a square box's pinch (``_pinch_yaw``)."""
+        self._pinch_yaw = None
+        try:
+            return (yield from self._attempt(est, alternative))
+        finally:
+            self._pinch_yaw = None
+
+    def _attempt(self, est: Any, alternative: bool) -> Step[Grasp | None]:
         io = self._io
         assert io is not None
         s = io.sensors()
@@ -1705,6 +1743,7 @@ class Supervisor:
             grasp = self._plan_grasp(est, s.q, alternative)
         except InfeasibleTask:
             grasp = self._plan_grasp(est, s.q, False)
+        self._pinch_yaw = closing_yaw_of(grasp.T_grasp[:3, :3])
         force = self._grip_force(est, grasp)
         self._held_crush = self.catalog.material(est.material).crush_force
         # Open to the approach width; its force limit stays under the crush limit too, in case

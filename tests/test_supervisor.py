@@ -345,6 +345,34 @@ def test_a_box_that_may_lean_is_pinched_across_its_wider_side_in_every_attempt()
         assert abs(float(grasp.closing_axis @ x_axis)) == pytest.approx(1.0)
 
 
+def test_a_square_box_keeps_its_pinch_when_its_yaw_estimate_flips():
+    """In an attempt, a re-plan of a square box keeps the pinch in force, whatever "narrower" says.
+
+    ``cluttered`` seed 1006: the 60 mm foam cube was seen at yaw −1.56 (60.2 × 60.2 mm), then
+    by the wrist camera at yaw 0.04 (60.1 × 59.9 mm, so the other side was narrower); the
+    re-plan turned the pinch a quarter turn, the MPC swept the hand 14 cm sideways 8 cm over
+    the table doing it, and a finger landed on the glass sphere beside (35.7 N against 25 N).
+    Outside an attempt (choosing what to grasp) the narrower side still goes first, and a box
+    whose sides differ by more than ``SQUARE_TOLERANCE`` is unaffected.
+    """
+    from adaptarm.controller.grasp import closing_yaw_of
+    from adaptarm.controller.supervisor import SQUARE_TOLERANCE, _axis_turn
+    from adaptarm.models.robot import Q_READY
+
+    sup, cube = _tiny_supervisor_and_block((0.45, -0.10, 0.025))
+    cube = dataclasses.replace(cube, size=(0.0601, 0.0599, 0.05), yaw=0.04)
+    free = sup._plan_grasp(cube, Q_READY)  # no attempt in force: the narrower side (y)
+    assert _axis_turn(closing_yaw_of(free.T_grasp[:3, :3]), 0.04 + math.pi / 2) < 1e-6
+    sup._pinch_yaw = -3.13  # the attempt's pinch, planned on the first estimate
+    kept = sup._plan_grasp(cube, Q_READY)
+    assert _axis_turn(closing_yaw_of(kept.T_grasp[:3, :3]), -3.13) < 0.05
+    assert _axis_turn(sup._pinch_yaw, -3.13) < 0.05  # and it stays the pinch in force
+    oblong = dataclasses.replace(cube, size=(0.0601, 0.0599 - SQUARE_TOLERANCE, 0.05))
+    sup._pinch_yaw = -3.13
+    narrow = sup._plan_grasp(oblong, Q_READY)
+    assert _axis_turn(closing_yaw_of(narrow.T_grasp[:3, :3]), 0.04 + math.pi / 2) < 1e-6
+
+
 def test_a_class_uncertain_wrist_detection_close_to_the_target_is_the_target():
     """A shape-uncertain wrist detection within 2 cm gives its position; the class stays.
 
