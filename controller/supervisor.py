@@ -825,6 +825,7 @@ class Supervisor:
         self._neighbours: list[Neighbour] = []
         #: Overhead track ids of the other objects when the target was chosen: never the target.
         self._other_tracks: set[int] = set()
+        self._others_xy: tuple[FloatArray, ...] = ()
         #: The closing yaw [rad] of the grasp in force during an attempt, else None.
         self._pinch_yaw: float | None = None
         self._q_lo = np.asarray(self.limits.q_min)
@@ -1272,6 +1273,14 @@ class Supervisor:
         self._target = est
         self._neighbours = self._neighbours_around(scene, est)
         self._other_tracks = _other_tracks(scene, est)
+        # where the other objects were seen: a class-uncertain wrist detection there is one of
+        # them (what lies within 2·WRIST_MATCH of the target is the target, seen twice)
+        p = np.asarray(est.position)[:2]
+        self._others_xy = tuple(
+            xy
+            for xy in (np.asarray(n.position)[:2] for n in neighbours_of(scene, est))
+            if float(np.linalg.norm(xy - p)) >= 2.0 * WRIST_MATCH
+        )
 
     def _neighbours_around(self, scene: Any, est: Any) -> list[Neighbour]:
         """What the fingers must clear to grasp ``est``: the other objects and a bin's walls."""
@@ -2092,7 +2101,11 @@ class Supervisor:
         ``unsure_radius`` of the estimate is the target — by default ``WRIST_MATCH``, where no
         other object's centre can be; farther (an object that left the hand) only where no
         object of ``others`` (the other objects' positions, seen surely) lies within
-        ``WRIST_MATCH`` of it. Only its position is taken, the class stays the tracked one,
+        ``WRIST_MATCH`` of it; nor, either way, where another object was seen when the target
+        was chosen (``_others_xy``: `cluttered` seed 1006's lost foam cube was "found" in the
+        wrist camera's shape-uncertain view of the glass sphere of the same size beside it, 11
+        cm away, and the hand went down on the sphere). Only its position is taken, the class
+        stays the tracked one,
         and only from a detection of about the target's footprint (:func:`_similar_footprint`):
         the last sliver of a top the open fingers hide, seen as a small uncertain object,
         lies off the object's centre (seen: 1.5 cm on a glass cylinder, read as a push).
@@ -2102,6 +2115,7 @@ class Supervisor:
             return seen
         p = np.asarray(est.position)[:2]
         best, dist = None, unsure_radius
+        known = (*others, *self._others_xy)
         for other in getattr(scene, "uncertain", []):
             reason = getattr(getattr(other, "estimate", other), "reason", "")
             if reason not in ("shape_uncertain", "material_uncertain"):
@@ -2110,7 +2124,7 @@ class Supervisor:
                 continue
             xy = np.asarray(other.position)[:2]
             d = float(np.linalg.norm(xy - p))
-            if d < dist and all(float(np.linalg.norm(xy - o)) >= WRIST_MATCH for o in others):
+            if d < dist and all(float(np.linalg.norm(xy - o)) >= WRIST_MATCH for o in known):
                 best, dist = other, d
         if best is None:
             return None

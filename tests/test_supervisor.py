@@ -415,6 +415,11 @@ def test_a_class_uncertain_wrist_detection_close_to_the_target_is_the_target():
     np.testing.assert_allclose(found.position[0], 0.51)
     neighbour = (est.position[:2] + np.array([0.065, 0.005]),)
     assert sup._tracked(gone, est, LOST_RADIUS, LOST_RADIUS, neighbour) is None
+    # nor where another object was seen when the target was chosen, even with no overhead
+    # frame of it since (cluttered seed 1006: the glass sphere beside the lost foam cube)
+    sup._others_xy = neighbour
+    assert sup._tracked(gone, est, LOST_RADIUS, LOST_RADIUS, ()) is None
+    sup._others_xy = ()
     # the last sliver of a top the fingers hide: close, unsure, far too small — not a position
     sliver = dataclasses.replace(seen(0.012, "shape_uncertain"), size=(0.008, 0.05))
     assert sup._tracked(Scene(ok=True, uncertain=[sliver]), est, 0.05) is None
