@@ -40,7 +40,7 @@ from dataclasses import dataclass
 import numpy as np
 import numpy.typing as npt
 
-from adaptarm._schema import as_bool, as_float
+from adaptarm._schema import all_finite, as_bool, as_float
 from adaptarm.errors import ConfigError
 
 FloatArray = npt.NDArray[np.float64]
@@ -105,12 +105,14 @@ class ActuatorGainEstimator:
         """
         c = np.asarray(commanded, dtype=np.float64)
         m = np.asarray(measured, dtype=np.float64)
-        ok = np.isfinite(c) & np.isfinite(m)
         lam = self._lam
-        if ok.all():  # every physics step: the same sums without the masks
+        if all_finite(c) and all_finite(m):  # every physics step: the sums without the masks
             self._sxy = lam * self._sxy + c * m
             self._sxx = lam * self._sxx + c * c
-        elif ok.any():
+            self.gain = (self._sxy + self._rho) / (self._sxx + self._rho)
+            return self.gain
+        ok = np.isfinite(c) & np.isfinite(m)
+        if ok.any():
             self._sxy[ok] = lam * self._sxy[ok] + c[ok] * m[ok]
             self._sxx[ok] = lam * self._sxx[ok] + c[ok] * c[ok]
         else:

@@ -31,6 +31,7 @@ from dataclasses import dataclass, field
 import numpy as np
 import numpy.typing as npt
 
+from adaptarm._schema import all_finite
 from adaptarm.controller.adaptation import (
     ActuatorGainEstimator,
     FrictionAdaptationConfig,
@@ -278,7 +279,7 @@ class ArmController:
         Raises:
             SimulationError: If the measured state is not finite (no command is computed).
         """
-        if not (np.isfinite(q).all() and np.isfinite(v).all()):
+        if not (all_finite(q) and all_finite(v)):
             raise SimulationError(
                 "measured joint state is not finite", time=t, reason="nonfinite_state"
             )

@@ -69,7 +69,7 @@ from typing import Any
 import numpy as np
 import numpy.typing as npt
 
-from adaptarm._schema import as_float, as_int
+from adaptarm._schema import all_finite, as_float, as_int
 from adaptarm.errors import NoSolutionFound, SafeStop, SimulationError
 from adaptarm.models.constants import CAMERAS
 
@@ -305,7 +305,7 @@ class Watchdog:
         """
         cfg = self.config
         changes: dict[str, Any] = {}
-        if not (np.isfinite(s.q).all() and np.isfinite(s.v).all()):
+        if not (all_finite(s.q) and all_finite(s.v)):
             self._bad_joints += 1
             self._flag("joints", "W_JOINTS_NONFINITE")
             if self._last_s is None or self._bad_joints > cfg.max_bad_joint_readings:
@@ -585,7 +585,7 @@ class Watchdog:
             SafeStop: ``max_bad_commands`` invalid commands in a row.
         """
         tau = np.asarray(tau, dtype=np.float64)
-        ok = tau.shape == (7,) and bool(np.isfinite(tau).all())
+        ok = tau.shape == (7,) and all_finite(tau)
         ok = ok and bool((np.abs(tau) <= self._command_max).all())
         if ok:
             self._bad_commands = 0

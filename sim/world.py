@@ -21,7 +21,7 @@ import mujoco
 import numpy as np
 import numpy.typing as npt
 
-from adaptarm._schema import as_float
+from adaptarm._schema import all_finite, as_float
 from adaptarm.errors import ConfigError, SimulationError
 from adaptarm.models import constants as C
 from adaptarm.models.catalog import Catalog, load_catalog
@@ -365,7 +365,7 @@ class World:
                 physics diverged.
         """
         tau = np.asarray(tau, dtype=np.float64)
-        if tau.shape != (7,) or not np.isfinite(tau).all():
+        if tau.shape != (7,) or not all_finite(tau):
             raise SimulationError(
                 f"arm torque command must be 7 finite numbers, got {tau!r}; it was not applied",
                 time=self.time,
