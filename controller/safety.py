@@ -281,14 +281,14 @@ class SafetyMonitor:
         self._arm = arm_velocity_indices(self._model)
         self._tcp_frame = self._model.getFrameId(C.TCP_FRAME)
         self._lever = _lever_arms(self._model, self._tcp_frame)
-        # strictly below the limit by more than any rounding of the exact computation
-        self._speed_ok = limits.tcp_speed_max * (1.0 + self.config.rtol) * (1.0 - 1e-9)
         self._q = pin.neutral(self._model)
         self._v = np.zeros(self._model.nv)
         margin = self.config.position_margin
         self._q_lo = limits.q_min + margin
         self._q_hi = limits.q_max - margin
         self._scale = 1.0 + self.config.rtol
+        # strictly below the limit by more than any rounding of the exact computation
+        self._speed_ok = limits.tcp_speed_max * self._scale * (1.0 - 1e-9)
         self._tol = self.config.rtol * (limits.q_max - limits.q_min)
         # The fused check's rows: velocity, acceleration, torque, jerk, torque rate.
         self._rows = np.zeros((5, 7))

@@ -1271,22 +1271,26 @@ class Supervisor:
     def _aim_at(self, scene: Any, est: Any) -> None:
         """Make ``est`` the target, seen in ``scene`` (an overhead look) with its neighbours."""
         self._target = est
-        self._neighbours = self._neighbours_around(scene, est)
+        others = neighbours_of(scene, est)
+        self._neighbours = others + self._walls_around(est)
         self._other_tracks = _other_tracks(scene, est)
         # where the other objects were seen: a class-uncertain wrist detection there is one of
         # them (what lies within 2·WRIST_MATCH of the target is the target, seen twice)
         p = np.asarray(est.position)[:2]
         self._others_xy = tuple(
             xy
-            for xy in (np.asarray(n.position)[:2] for n in neighbours_of(scene, est))
+            for xy in (np.asarray(n.position)[:2] for n in others)
             if float(np.linalg.norm(xy - p)) >= 2.0 * WRIST_MATCH
         )
 
     def _neighbours_around(self, scene: Any, est: Any) -> list[Neighbour]:
         """What the fingers must clear to grasp ``est``: the other objects and a bin's walls."""
+        return neighbours_of(scene, est) + self._walls_around(est)
+
+    def _walls_around(self, est: Any) -> list[Neighbour]:
+        """The walls of the bin ``est`` lies in, if any."""
         held_in = self._bin_of(est)
-        walls = bin_walls(held_in) if held_in is not None else []
-        return neighbours_of(scene, est) + walls
+        return bin_walls(held_in) if held_in is not None else []
 
     def _plan_grasp(self, est: Any, q_now: FloatArray, alternative: bool = False) -> Grasp:
         """The grasp whose open fingers clear the other perceived objects best.
@@ -2105,10 +2109,10 @@ class Supervisor:
         was chosen (``_others_xy``: `cluttered` seed 1006's lost foam cube was "found" in the
         wrist camera's shape-uncertain view of the glass sphere of the same size beside it, 11
         cm away, and the hand went down on the sphere). Only its position is taken, the class
-        stays the tracked one,
-        and only from a detection of about the target's footprint (:func:`_similar_footprint`):
-        the last sliver of a top the open fingers hide, seen as a small uncertain object,
-        lies off the object's centre (seen: 1.5 cm on a glass cylinder, read as a push).
+        stays the tracked one, and only from a detection of about the target's footprint
+        (:func:`_similar_footprint`): the last sliver of a top the open fingers hide, seen as a
+        small uncertain object, lies off the object's centre (seen: 1.5 cm on a glass
+        cylinder, read as a push).
         """
         seen = self._nearest(scene, est, radius)
         if seen is not None or not scene.ok:

@@ -56,7 +56,7 @@ def all_finite(x: Any) -> bool:
     """Whether every entry of a small float array is finite: ``np.isfinite(x).all()``.
 
     For the handful of values checked several times per physics step, Python's ``math`` on
-    ``tolist()`` costs a quarter of the two NumPy calls (0.4 against 1.75 µs for 7 values).
+    ``tolist()`` costs half of the two NumPy calls (0.8 against 1.75 µs for 7 values).
     """
     return all(map(math.isfinite, np.asarray(x, dtype=np.float64).ravel().tolist()))
 
