@@ -386,20 +386,15 @@ def test_the_lever_arms_bound_the_tcp_speed_and_its_travel(seed):
     assert np.linalg.norm(p1 - p0) <= lever @ np.abs(q1 - q0) + 1e-12
 
 
-@settings(max_examples=30, deadline=None)
-@given(
-    seed=st.integers(0, 2**32 - 1),
-    radius_at=st.floats(0.1, 0.5),
-    speed_at=st.floats(0.9, 0.99),
-)
-def test_skipping_the_tcp_kinematics_changes_no_verdict(seed, radius_at, speed_at):
-    """Skipping the forward kinematics where the bound allows changes no count and no message.
+def _sweep_fast_and_exact(seed, radius_at, speed_at):
+    """Two monitors, one never skipping the TCP kinematics, fed the same sweeping stream.
 
     The stream sweeps the arm through random configurations, every 50 steps toward a new
     random velocity of up to q̇max or a twentieth of it. The workspace's radius and the TCP
     speed limit are set to quantiles (``radius_at``, ``speed_at``) of the TCP's own radius
-    and speed along the stream, so that it crosses both limits, in both directions, and also
-    stays inside them for a while.
+    and speed along the stream, so that it crosses both limits, in both directions. Asserts
+    the same counts after every sample and the same messages; returns the skipping monitor's
+    counts, the stream's length and how many checks skipped the kinematics.
     """
     rng = np.random.default_rng(seed)
     lim = PANDA_LIMITS
@@ -437,7 +432,32 @@ def test_skipping_the_tcp_kinematics_changes_no_verdict(seed, radius_at, speed_a
     assert [x.message for x in fast.report.violations] == [
         x.message for x in exact.report.violations
     ]
-    counts = fast.report.counts
-    assert 0 < counts["workspace"] < 2 * len(stream)  # it crossed the boundary
-    assert 0 < counts["tcp_speed"] < 2 * len(stream)
+    return fast.report.counts, len(stream), skipped
+
+
+@settings(max_examples=30, deadline=None)
+@given(
+    seed=st.integers(0, 2**32 - 1),
+    radius_at=st.floats(0.1, 0.5),
+    speed_at=st.floats(0.9, 0.99),
+)
+def test_skipping_the_tcp_kinematics_changes_no_verdict(seed, radius_at, speed_at):
+    """Skipping the forward kinematics where the bound allows changes no count and no message.
+
+    See :func:`_sweep_fast_and_exact`: the stream crosses the workspace's boundary and the
+    speed limit, in both directions.
+    """
+    counts, n, _ = _sweep_fast_and_exact(seed, radius_at, speed_at)
+    assert 0 < counts["workspace"] < 2 * n  # it crossed the boundary
+    assert 0 < counts["tcp_speed"] < 2 * n
+
+
+def test_a_stream_inside_its_limits_mostly_skips_the_tcp_kinematics():
+    """The skip is exercised: with the TCP inside for half the stream, checks skip the kinematics.
+
+    (Per random example this is not guaranteed: with the radius at a low quantile and the
+    speed limit near the top, a stream may never be inside both by the bound's margin.)
+    """
+    counts, n, skipped = _sweep_fast_and_exact(0, 0.5, 0.99)
+    assert 0 < counts["workspace"] < 2 * n
     assert skipped > 0
