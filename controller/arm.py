@@ -247,10 +247,6 @@ class ArmController:
         """The joint path being followed and its start time [s], or None."""
         return None if self._path is None else (self._path, self._path_t0)
 
-    def path_done(self, t: float) -> bool:
-        """Whether a joint path is being followed and its time is up at ``t``."""
-        return self._path is not None and t - self._path_t0 >= self._path.duration
-
     @property
     def mode(self) -> str:
         """``"path"``, ``"tcp"`` or ``"hold"``."""

@@ -285,7 +285,6 @@ class _Workspace:
         self.eps_eye6 = _NULLSPACE_EPS * np.eye(6)
         self.G_box = np.vstack([self.eye, -self.eye])
         self.dq_max = lim.v_max * config.dt
-        self.neg_dq_max = -self.dq_max
         self.G = np.vstack([self.G_box, self.G_box])
         self.no_posture = Objective(np.zeros((7, 7)), np.zeros(7))
         # h = h0 + S q: [q_hi − q, q − q_lo, dq_max, dq_max] (position rows, then velocity rows).

@@ -401,7 +401,7 @@ class TcpMpc:
         n_var = N * stride + NX
         xi = [k * stride for k in range(N + 1)]
         ui = [k * stride + NX for k in range(N)]
-        self._xi, self._ui, self._n_var = xi, ui, n_var
+        self._ui, self._n_var = ui, n_var
         self._x_idx = np.concatenate([np.arange(NX) + i for i in xi])
         self._u_idx = np.concatenate([np.arange(NU) + i for i in ui])
         self._gq_idx = np.concatenate([np.arange(NQ) + i for i in xi[1:]])
@@ -471,7 +471,6 @@ class TcpMpc:
                 for k in range(N)
             ]
         )
-        self._tau_rows = np.array(tau_rows)
 
         # Per-tick data live in NumPy arrays allocated once and bound to the solver through
         # ``Function.buffer()``: HPIPM reads and writes them in place. Converting NumPy to

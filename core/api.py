@@ -398,7 +398,6 @@ class Session:
         self._latencies: list[float] = []
         self._graded_obstacles: set[str] = set()
         self._grips: list[tuple[float, float]] = []
-        self._margins: list[np.ndarray] = []
         # float32 per episode: a long run keeps every solve time (tens of thousands per
         # default episode), and a list of Python floats cost 32 bytes each (the soak's
         # memory growth); 4 bytes keep the percentiles exact to the microsecond.

@@ -17,7 +17,6 @@ from __future__ import annotations
 
 import dataclasses
 import math
-from collections.abc import Iterator
 from dataclasses import dataclass
 
 import numpy as np
@@ -328,11 +327,6 @@ def match_detections(
         used_o.add(int(o))
         matches.append(Match(int(d), int(o), float(iou[d, o])))
     return matches
-
-
-def scene_seeds(base: int, n: int) -> Iterator[int]:
-    """Seeds ``base, base + 1, ...`` (``n`` of them)."""
-    return iter(range(base, base + n))
 
 
 @dataclass(frozen=True)

@@ -101,13 +101,6 @@ FAULT_KINDS: dict[str, dict[str, _Param]] = {
     "sim_divergence": {},
 }
 _CAMERA_PARAM = _CAM
-_SENSOR_KINDS = frozenset(FAULT_KINDS) - {
-    "command_nan",
-    "command_huge",
-    "mpc_failure",
-    "mpc_timeout",
-    "ik_failure",
-}
 
 
 def fault_code(kind: str) -> str:
@@ -635,8 +628,3 @@ class CommandFaults:
             command[int(inj.rng.integers(7))] = st.spec.param(_MAG)
             st.hits += 1
         self.io.step(command, gripper, n)
-
-
-def uses_sensor_faults(faults: tuple[FaultSpec, ...]) -> bool:
-    """Whether any fault needs the :class:`SensorFaults` wrapper."""
-    return any(f.kind in _SENSOR_KINDS for f in faults)
