@@ -104,6 +104,11 @@ class VisionPerceiver:
         self.corrections: dict[str, FloatArray] = {}
         self._width = 0.08
 
+    @property
+    def min_confidence(self) -> float:
+        """The pipeline's confidence [0, 1] below which an object is uncertain."""
+        return float(self.perception.config.min_confidence)
+
     def reset(self) -> None:
         """Forget every track and camera correction (a new episode)."""
         self.tracker = Tracker()

@@ -30,6 +30,7 @@ generator that yields at every decision tick (``decision_period``), so that a le
 from __future__ import annotations
 
 import contextlib
+import copy
 import dataclasses
 import enum
 import itertools
@@ -133,6 +134,13 @@ WRIST_MATCH = 0.02
 #: Largest difference [m] between a box's two horizontal sides for it to count as square:
 #: either pinch fits alike, so a re-plan keeps the one in force (see ``Supervisor._plan_grasp``).
 SQUARE_TOLERANCE = 0.005
+#: Smallest probability [0, 1] a material keeps, after a closer look, for its crush limit to
+#: bound the squeeze of the object (see ``Supervisor._look_closer``).
+CLOSER_PLAUSIBLE = 0.02
+
+#: Distance [m] from a delivered object within which an object given up earlier (its grasps
+#: failed) is tried once more: the delivered one may have been what blocked its fingers.
+UNBLOCK_RADIUS = 0.1
 
 #: The values of ``SupervisorConfig.look_in_bins``.
 LOOK_IN_BINS = ("never", "after_loss", "always")
@@ -324,6 +332,12 @@ class SupervisorConfig:
             there (:func:`foreign_objects`), is picked out of that bin and sorted (a failed
             attempt looks into the bins again), or reported ``no_path`` when no top grasp's
             open fingers clear the bin's walls.
+        look_closer: Before an object is reported ``not_perceivable`` because its shape or
+            material is uncertain, look at it from its pre-grasp pose with the wrist camera
+            (each crop also mirrored), and combine that answer with the overhead one (the
+            product of the two views' class probabilities, normalised); when the result is
+            confident the object is sorted (squeezed no harder than the weakest material
+            still plausible allows), otherwise reported as before.
     """
 
     decision_period: float = 0.04  # [s]
@@ -363,9 +377,11 @@ class SupervisorConfig:
     check_cameras: bool = True
     scene_looks: int = 3
     look_in_bins: str = "after_loss"
+    look_closer: bool = True
 
     def __post_init__(self) -> None:
         as_str(self.look_in_bins, field="look_in_bins", choices=LOOK_IN_BINS)
+        as_bool(self.look_closer, field="look_closer")
         as_bool(self.check_cameras, field="check_cameras")
         as_bool(self.confirm_mirrored, field="confirm_mirrored")
         as_bool(self.adapt_grip, field="adapt_grip")
@@ -719,6 +735,65 @@ def _full_extents(est: Any) -> FloatArray:
     return np.full(3, 2 * size[0])
 
 
+def _with_settled(scene: Any, looked: Callable[[Any], tuple[Any, Any, float] | None]) -> Any:
+    """``scene`` with each uncertain object a closer look settled moved to its objects.
+
+    ``looked`` gives an object's closer look (``Supervisor._looked_closer``). The object keeps
+    the overhead view's place, yaw and size when the settled class has their form (else the
+    close view's), and takes the settled class and confidence; a copy of ``scene`` is returned
+    when anything moved, ``scene`` itself otherwise.
+    """
+    settled, unsure = [], []
+    for est in getattr(scene, "uncertain", []):
+        entry = looked(est)
+        close = None if entry is None else entry[1]
+        if close is None:
+            unsure.append(est)
+            continue
+        fields: dict[str, Any] = {
+            "shape": close.shape,
+            "material": close.material,
+            "lying": close.lying,
+            "confidence": close.confidence,
+        }
+        if not _same_form(close, est):
+            yaw = float(close.yaw)
+            fields.update(
+                position=np.asarray(close.position),
+                yaw=yaw if math.isfinite(yaw) else 0.0,
+                size=tuple(close.size),
+            )
+        if hasattr(est, "estimate"):
+            fields["estimate"] = close
+        settled.append(dataclasses.replace(est, **fields))
+    if not settled:
+        return scene
+    out = copy.copy(scene)
+    object.__setattr__(out, "objects", [*scene.objects, *settled])
+    object.__setattr__(out, "uncertain", unsure)
+    return out
+
+
+def _class_uncertain(est: Any) -> bool:
+    """Whether ``est`` is uncertain for its shape or material, with the classifier's answer."""
+    base = getattr(est, "estimate", est)
+    return getattr(base, "reason", "") in ("shape_uncertain", "material_uncertain") and bool(
+        getattr(base, "shape_probabilities", ()) and getattr(base, "material_probabilities", ())
+    )
+
+
+def _combined(a: dict[str, float], b: dict[str, float]) -> dict[str, float]:
+    """Two views' class probabilities combined as independent evidence: the normalised product.
+
+    With a uniform prior over the classes, each view's posterior is proportional to its
+    likelihood, so the posterior given both is proportional to the product; a class absent
+    from either view has probability 0. Empty if the views share no probability.
+    """
+    product = {k: a[k] * b.get(k, 0.0) for k in a}
+    total = sum(product.values())
+    return {k: v / total for k, v in product.items()} if total > 0.0 else {}
+
+
 def _label(est: Any) -> str:
     p = est.position
     shape = f"lying {est.shape.value}" if est.lying else est.shape.value
@@ -809,6 +884,9 @@ class Supervisor:
         # the objects that left the hand in transport, or failed their delivery's check, this
         # episode (as estimated when grasped): they may lie in another bin
         self._lost: list[Any] = []
+        # the closer looks of this episode: (the overhead estimate looked at, the confident
+        # estimate the look gave or None, the crush limit of the weakest plausible material)
+        self._closer: list[tuple[Any, Any, float]] = []
         #: Footprints of the objects the last look into the bins saw in each bin.
         self._bin_seen: dict[str, list[Neighbour]] = {}
         self._last_place = np.eye(4)
@@ -1425,6 +1503,7 @@ class Supervisor:
         self._placed_objects = {b.name: [] for b in self.scenario.bins}
         self._lost = []
         self._bin_seen = {}
+        self._closer = []
         limit = self.config.episode_time or self.scenario.sim.episode_time
         self._deadline = io.time + limit
         self.perception.reset()
@@ -1440,6 +1519,10 @@ class Supervisor:
         self.arm.reset(io.time, s.q, s.v)
         self._event("episode_start", time_limit=limit)
         handled: list[FloatArray] = []  # perceived positions already attempted or reported
+        # objects given up (where they were aimed at, and their label in the failures), and
+        # the positions already tried once more
+        gave_up: list[tuple[FloatArray, str]] = []
+        retried: list[FloatArray] = []
         pending: tuple[Any, BinSpec] | None = None  # released, awaiting verification
         last_look = False  # the scene was looked at again before the final reports
         looks_again = 0  # further looks at a seemingly finished scene not seen from above
@@ -1498,6 +1581,9 @@ class Supervisor:
                 # uncertain, or looks too wide (two touching objects seen as one), is often
                 # seen clearly once its neighbours are sorted.
                 problems: list[tuple[Any, str, str]] = []
+                if self._closer:
+                    # uncertain here, settled by a closer look: an object like the others
+                    scene = _with_settled(scene, self._looked_closer)
                 for est in filter(fresh, getattr(scene, "uncertain", [])):
                     reason = getattr(getattr(est, "estimate", est), "reason", "") or "uncertain"
                     # Out of reach whatever it is: the more useful report.
@@ -1547,6 +1633,19 @@ class Supervisor:
                         )
                         yield from self._advance(self.config.view_settle)
                         continue
+                    unsure = next(
+                        (
+                            est
+                            for est, code, _ in problems
+                            if code == "not_perceivable"
+                            and _class_uncertain(est)
+                            and self._looked_closer(est) is None
+                        ),
+                        None,
+                    )
+                    if unsure is not None and self.config.look_closer:
+                        yield from self._look_closer(scene, unsure)
+                        continue  # and look again from the view pose
                     for est, code, message in problems:
                         self._report(est, code, message)
                     break
@@ -1560,10 +1659,17 @@ class Supervisor:
                 if held_in is not None:
                     self._event("foreign_object", object=_label(est), bin=held_in.name)
                 self._aim_at(scene, est)
-                handled.append(np.asarray(est.position))
+                aimed_at = np.asarray(est.position)
+                handled.append(aimed_at)
+                failures = len(self._outcome.failed)
                 released = yield from self._handle(est)
                 if released is not None:
                     pending = released
+                    self._unblock(aimed_at, gave_up, handled, retried)
+                elif len(self._outcome.failed) > failures and not any(
+                    float(np.linalg.norm(p[:2] - aimed_at[:2])) < 0.03 for p in retried
+                ):
+                    gave_up.append((aimed_at, self._outcome.failed[-1]))
         except _Stop:
             self._outcome.timed_out = True
             self._event("timeout", time=io.time)
@@ -1575,6 +1681,135 @@ class Supervisor:
             reports=len(self._outcome.reports),
         )
         return self._outcome
+
+    def _unblock(
+        self,
+        delivered_at: FloatArray,
+        gave_up: list[tuple[FloatArray, str]],
+        handled: list[FloatArray],
+        retried: list[FloatArray],
+    ) -> None:
+        """Try the objects given up within ``UNBLOCK_RADIUS`` of a delivered one once more.
+
+        In clutter an object's grasps fail on contact with a neighbour (`cluttered` seed 1012:
+        a wooden box and a rubber cylinder beside an aluminium box, twice each); once that
+        neighbour is sorted, they may be free. Each is tried once more at most per episode
+        (``retried``); its failure is taken back until that attempt tells.
+        """
+        for entry in list(gave_up):
+            where, label = entry
+            if float(np.linalg.norm(where[:2] - delivered_at[:2])) >= UNBLOCK_RADIUS:
+                continue
+            gave_up.remove(entry)
+            handled[:] = [p for p in handled if p is not where]
+            retried.append(where)
+            if label in self._outcome.failed:
+                self._outcome.failed.remove(label)
+            self._event("retry_freed", object=label)
+
+    def _looked_closer(self, est: Any) -> tuple[Any, Any, float] | None:
+        """This episode's closer look at the object of ``est`` (within 3 cm), or None."""
+        p = np.asarray(est.position)[:2]
+        return next(
+            (
+                entry
+                for entry in self._closer
+                if float(np.linalg.norm(np.asarray(entry[0].position)[:2] - p)) < 0.03
+            ),
+            None,
+        )
+
+    def _crush_limit(self, est: Any) -> float:
+        """The crush limit [N] to squeeze ``est`` under.
+
+        Its material's, or, after a closer look settled its class, that of the weakest
+        material the look left plausible.
+        """
+        limit = self.catalog.material(est.material).crush_force
+        closer = self._looked_closer(est) if self._closer else None
+        return limit if closer is None else min(limit, closer[2])
+
+    def _look_closer(self, scene: Any, est: Any) -> Step[None]:
+        """Look at an uncertain object from its pre-grasp pose with the wrist camera.
+
+        The overhead camera sees a 5 cm object in ~300 pixels of a 640 × 480 frame, the wrist
+        camera at the pre-grasp in ~10 000: `cluttered` seed 1012's aluminium box read metal
+        0.61 / glass 0.39 from above at the final look, and metal 0.89 / glass 0.11 from the
+        pre-grasp. The two views' class probabilities are combined as independent evidence
+        (their product, normalised); a combined estimate of the close view's own classes
+        that is confident (``min_confidence`` of the perception, with the close view's
+        occlusion and light) replaces the uncertain one for the rest of the episode, and every
+        material with a combined probability of at least ``CLOSER_PLAUSIBLE`` bounds its
+        squeeze (``_crush_limit``). The look is recorded either way (``looked_closer``), so
+        an object is looked at closely once per episode. The arm is left at the pre-grasp.
+        """
+        io = self._io
+        assert io is not None
+        label = _label(est)
+        base = getattr(est, "estimate", est)
+        entry: tuple[Any, Any, float] = (est, None, math.inf)
+        self._closer.append(entry)
+        prior_s = dict(base.shape_probabilities)
+        prior_m = dict(base.material_probabilities)
+        self._neighbours = self._neighbours_around(scene, est)
+        try:
+            q_now = io.sensors().q
+            grasp = self._plan_grasp(est, q_now)
+            yield from self._joint_move(self._ik(grasp.T_pregrasp, q_now))
+        except (InfeasibleTask, NoSolutionFound) as err:
+            self._event("looked_closer", object=label, result=f"no view: {err}")
+            return
+        yield from self._move_tcp(PoseTarget.from_matrix(grasp.T_pregrasp), 1.5)
+        _, close_scene = yield from self._perceive(C.WRIST_CAMERA, careful=True)
+        close = None
+        if close_scene.ok:
+            p, dist = np.asarray(est.position)[:2], WRIST_MATCH
+            for other in [*close_scene.objects, *getattr(close_scene, "uncertain", [])]:
+                d = float(np.linalg.norm(np.asarray(other.position)[:2] - p))
+                if d < dist and _similar_footprint(est, other):
+                    close, dist = other, d
+        if close is None:
+            self._event("looked_closer", object=label, result="not seen")
+            return
+        near = getattr(close, "estimate", close)
+        shape_p = _combined(prior_s, dict(getattr(near, "shape_probabilities", ())))
+        material_p = _combined(prior_m, dict(getattr(near, "material_probabilities", ())))
+        p_s = shape_p.get(near.shape_class, 0.0)
+        p_m = material_p.get(near.material, 0.0)
+        occlusion = float(near.detection.confidence)
+        # the close view's confidence with its class probabilities replaced by the combined
+        # ones: its occlusion and light factors stay
+        own = float(near.shape_probability) * float(near.material_probability)
+        confidence = float(near.confidence) * p_s * p_m / own if own > 0.0 else 0.0
+        fields = {
+            "object": label,
+            "seen_as": _label(near),
+            "close_view": {
+                "shape_probability": round(float(near.shape_probability), 3),
+                "material_probability": round(float(near.material_probability), 3),
+            },
+            "shape_probability": round(p_s, 3),
+            "material_probability": round(p_m, 3),
+            "occlusion": round(occlusion, 3),
+            "confidence": round(confidence, 3),
+        }
+        needed = float(getattr(self.perception, "min_confidence", 1.0))
+        if not confidence >= needed or self._bin_for(near.material) is None:
+            self._event("looked_closer", result="still uncertain", **fields)
+            return
+        plausible = [m for m, p in material_p.items() if p >= CLOSER_PLAUSIBLE]
+        crush = min(self.catalog.material(m).crush_force for m in plausible)
+        settled = dataclasses.replace(
+            near,
+            shape_probability=p_s,
+            material_probability=p_m,
+            confidence=confidence,
+            reason="",
+        )
+        self._closer[-1] = (est, settled, crush)
+        self._event(
+            "looked_closer", result="confident", plausible=plausible, crush_limit=crush, **fields
+        )
 
     def _bin_of(self, est: Any) -> BinSpec | None:
         """The bin whose footprint an estimate lies in, if any."""
@@ -1758,7 +1993,7 @@ class Supervisor:
             grasp = self._plan_grasp(est, s.q, False)
         self._pinch_yaw = closing_yaw_of(grasp.T_grasp[:3, :3])
         force = self._grip_force(est, grasp)
-        self._held_crush = self.catalog.material(est.material).crush_force
+        self._held_crush = self._crush_limit(est)
         # Open to the approach width; its force limit stays under the crush limit too, in case
         # a finger meets the object on the way.
         open_force = min(20.0, 0.8 * self._held_crush)

@@ -122,6 +122,9 @@ class ObjectEstimate:
         reason: Why the confidence is low (``""`` when it is not): ``"shape_uncertain"``,
             ``"material_uncertain"``, ``"occluded"`` or ``"dark"``.
         time: Time of the frame [s].
+        shape_probabilities: The classifier's probability of every shape class, as
+            ``(class, probability)`` pairs (empty when not classified by this pipeline).
+        material_probabilities: The same for every material.
     """
 
     detection: Detection
@@ -137,6 +140,8 @@ class ObjectEstimate:
     size: tuple[float, ...]
     reason: str
     time: float
+    shape_probabilities: tuple[tuple[str, float], ...] = ()
+    material_probabilities: tuple[tuple[str, float], ...] = ()
 
 
 @dataclass(frozen=True, eq=False)
@@ -330,4 +335,10 @@ class Perception:
             size=pose.size,
             reason=reason,
             time=frame.time,
+            shape_probabilities=tuple(
+                zip(clf.shape_classes, (float(x) for x in p.shape), strict=True)
+            ),
+            material_probabilities=tuple(
+                zip(clf.material_classes, (float(x) for x in p.material), strict=True)
+            ),
         )

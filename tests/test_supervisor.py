@@ -195,6 +195,129 @@ def test_the_look_before_a_report_is_final_is_the_perceivers_careful_one(tmp_pat
     assert "confidence 0.60" in result.infeasible[0]["message"]
 
 
+@dataclasses.dataclass(frozen=True)
+class _Classified:
+    """An estimate with the classifier's answer, as the vision pipeline gives it."""
+
+    track_id: int
+    shape: object
+    material: str
+    lying: bool
+    position: np.ndarray
+    yaw: float
+    size: tuple[float, ...]
+    confidence: float
+    reason: str
+    shape_class: str
+    shape_probability: float
+    material_probability: float
+    shape_probabilities: tuple[tuple[str, float], ...]
+    material_probabilities: tuple[tuple[str, float], ...]
+    detection: object = dataclasses.field(default_factory=lambda: SimpleNamespace(confidence=1.0))
+
+
+class _UnsureFromAbove(OraclePerception):
+    """The wooden block is wood 0.6 / glass 0.4 from above; ``close`` from the wrist camera."""
+
+    close = (("wood", 0.9), ("glass", 0.1))
+
+    def perceive(self, frame, q, gripper_width=0.08):
+        scene = super().perceive(frame, q, gripper_width)
+        probs = dict(
+            self.close if frame.camera.name == C.WRIST_CAMERA else (("wood", 0.6), ("glass", 0.4))
+        )
+        p_m = max(probs.values())
+        est = [
+            _Classified(
+                **{f: getattr(o, f) for f in ("track_id", "shape", "material", "lying")},
+                **{f: getattr(o, f) for f in ("position", "yaw", "size")},
+                confidence=p_m,
+                reason="" if p_m >= 0.8 else "material_uncertain",
+                shape_class="box",
+                shape_probability=1.0,
+                material_probability=p_m,
+                shape_probabilities=(("box", 1.0),),
+                material_probabilities=tuple(probs.items()),
+            )
+            for o in scene.objects
+        ]
+        sure = [e for e in est if e.confidence >= 0.8]
+        unsure = [e for e in est if e.confidence < 0.8]
+        return SimpleNamespace(ok=True, reason="", objects=sure, uncertain=unsure, obstacles=[])
+
+    inspect = perceive
+    min_confidence = 0.8
+
+
+class _StillUnsureUpClose(_UnsureFromAbove):
+    close = (("wood", 0.5), ("glass", 0.5))
+
+
+def test_an_object_uncertain_from_above_is_looked_at_closer_before_it_is_reported(tmp_path):
+    """Wood 0.6 from above and 0.9 from the pre-grasp combine to wood 0.93: it is sorted.
+
+    The squeeze stays under the crush limit of glass (25 N), still plausible at 0.07; a close
+    look that leaves it uncertain (0.6 combined) ends in the report of before, and the object
+    is looked at closely only once.
+    """
+    tiny = load_scenario(Path(__file__).parent / "scenarios" / "tiny.toml")
+    out = tmp_path / "sure"
+    result = run(tiny, episodes=1, seed=0, out=out, perception_factory=_UnsureFromAbove)
+    assert result.episodes_detail[0].delivered == 1 and not result.infeasible
+    looks = [e for e in read_events(out / "events.jsonl") if e["event"] == "looked_closer"]
+    assert [e["result"] for e in looks] == ["confident"]
+    assert looks[0]["material_probability"] == pytest.approx(0.54 / 0.58, abs=1e-3)
+    assert sorted(looks[0]["plausible"]) == ["glass", "wood"] and looks[0]["crush_limit"] == 25.0
+    assert result.damaged_objects == 0 and result.safety_violations == 0
+
+    out = tmp_path / "unsure"
+    result = run(tiny, episodes=1, seed=0, out=out, perception_factory=_StillUnsureUpClose)
+    assert result.episodes_detail[0].delivered == 0
+    assert [r["code"] for r in result.infeasible] == ["not_perceivable"]
+    events = read_events(out / "events.jsonl")
+    looks = [e for e in events if e["event"] == "looked_closer"]
+    assert [e["result"] for e in looks] == ["still uncertain"]
+    assert looks[0]["material_probability"] == pytest.approx(0.6, abs=1e-3)
+    assert not [e for e in events if e["event"] == "phase" and e.get("phase") == "grasp"]
+
+
+def test_an_object_given_up_beside_a_delivered_one_is_tried_once_more():
+    """A given-up object within ``UNBLOCK_RADIUS`` of a delivery is unhandled again, once.
+
+    Its failure is taken back (the retry decides); one farther away stays given up.
+    """
+    from adaptarm.controller.supervisor import UNBLOCK_RADIUS
+
+    tiny = load_scenario(Path(__file__).parent / "scenarios" / "tiny.toml")
+    events: list[dict] = []
+    with World(tiny, seed=0) as world:
+        sup = Supervisor(tiny, OraclePerception(world), on_event=events.append)
+        near, far = np.array([0.45, 0.0, 0.02]), np.array([0.45, 0.3, 0.02])
+        handled = [near, far]
+        gave_up = [(near, "wood box at (0.45, 0.00) m"), (far, "wood box at (0.45, 0.30) m")]
+        sup._outcome.failed.extend(label for _, label in gave_up)
+        retried: list[np.ndarray] = []
+        delivered_at = near + np.array([0.5 * UNBLOCK_RADIUS, 0.0, 0.0])
+        sup._unblock(delivered_at, gave_up, handled, retried)
+        assert [p is far for p in handled] == [True]
+        assert [p is near for p in retried] == [True] and [w is far for w, _ in gave_up] == [True]
+        assert sup._outcome.failed == ["wood box at (0.45, 0.30) m"]
+        assert [e["event"] for e in events] == ["retry_freed"]
+        sup._unblock(delivered_at, gave_up, handled, retried)  # nothing left near it
+        assert len(events) == 1 and len(handled) == 1
+
+
+def test_two_views_combine_as_independent_evidence():
+    """The combined probabilities are the normalised product; a class one view rules out is 0."""
+    from adaptarm.controller.supervisor import _combined
+
+    both = _combined({"metal": 0.61, "glass": 0.39}, {"metal": 0.89, "glass": 0.11})
+    assert both["metal"] == pytest.approx(0.61 * 0.89 / (0.61 * 0.89 + 0.39 * 0.11))
+    assert sum(both.values()) == pytest.approx(1.0)
+    assert _combined({"a": 0.5, "b": 0.5}, {"a": 1.0})["b"] == 0.0
+    assert _combined({"a": 1.0}, {"b": 1.0}) == {}
+
+
 def test_a_hand_landing_on_its_object_backs_up_instead_of_pressing(tmp_path):
     """Perception 3 cm off in x and y puts a finger on the block's top.
 
