@@ -20,6 +20,15 @@ material, or a position more than 2 cm off). Latency: one core, after warm-up, o
 included), median and p99 over the frames, with the arm still between frames (the static
 self-filter cache warm, as on the robot), and separately for the first frame after the arm
 moved (cache cold).
+
+``--close-look``: the supervisor's closer look (``SupervisorConfig.look_closer``) instead, in
+normal light on the same scenes: each object's overhead estimate (the careful look: 640×480,
+mirrored), and the wrist camera's with the TCP 10 cm above the object's centre pointing down
+(a pre-grasp's height; mirrored), each the detection nearest the object's true position within
+2 cm. Reported: the close view alone (confident answers, and of those the wrong ones), and the
+rule's effect on the objects the overhead view left class-uncertain (how many the combined
+evidence, :func:`~adaptarm.perception.pipeline.settle`, makes confident, and how many of those
+have the wrong class).
 """
 
 from __future__ import annotations
@@ -37,6 +46,8 @@ import torch
 from scipy.spatial.transform import Rotation
 
 from adaptarm.benchmarks._timing import machine, pin_one_core, print_report
+from adaptarm.controller.grasp import top_grasp_rotation
+from adaptarm.controller.ik import IkSolver
 from adaptarm.models.robot import Q_VIEW
 from adaptarm.perception.cellmap import CellMap
 from adaptarm.perception.classifier import Classifier
@@ -48,7 +59,7 @@ from adaptarm.perception.dataset import (
     random_scenario,
     shape_class,
 )
-from adaptarm.perception.pipeline import CannotPerceive, Perception
+from adaptarm.perception.pipeline import CannotPerceive, ObjectEstimate, Perception, settle
 from adaptarm.sim.scenario import Scenario, load_scenario
 from adaptarm.sim.world import World
 
@@ -195,6 +206,103 @@ def evaluate(light: str, n: int, classifier: Classifier, mirrored: bool = False)
     }
 
 
+CLOSE_HEIGHT = 0.10  # [m] of the TCP above the object's centre in the close look
+CLASS_REASONS = ("shape_uncertain", "material_uncertain")
+
+
+def _nearest(estimates: list[ObjectEstimate], p: np.ndarray) -> ObjectEstimate | None:
+    best, dist = None, 0.02
+    for e in estimates:
+        d = float(np.linalg.norm(np.asarray(e.position)[:2] - p[:2]))
+        if d < dist:
+            best, dist = e, d
+    return best
+
+
+def evaluate_close(n: int, classifier: Classifier) -> dict[str, Any]:
+    """The closer look on the normal-light scenes (see the module docstring)."""
+    ik = IkSolver()
+    objects_n = unreachable = 0
+    close_seen = close_conf = close_wrong = 0
+    unsure = settled = settled_wrong = 0
+    pipelines: dict[Any, Perception] = {}
+    for _, scenario, seed in _scenes("normal", n):
+        cell = CellMap.from_scenario(scenario)
+        key = (cell.fixtures, cell.bins)
+        perception = pipelines.setdefault(key, Perception(cell, classifier=classifier))
+        with World(scenario, seed=seed) as world:
+            world.reset(seed=seed, q=Q_VIEW)
+            try:
+                far_obs = perception.perceive(
+                    world.render("overhead", 640, 480), Q_VIEW, mirrored=True
+                )
+            except CannotPerceive:
+                continue
+            objects, states = world.active_scenario.objects, world.truth()
+            for k, obj in enumerate(objects):
+                p = np.asarray(states[k].position)
+                objects_n += 1
+                T = np.eye(4)
+                T[:3, :3] = top_grasp_rotation(0.0)
+                T[:3, 3] = p + np.array([0.0, 0.0, CLOSE_HEIGHT])
+                result = ik.solve(T, Q_VIEW)
+                if not result.converged:
+                    unreachable += 1
+                    continue
+                world.reset(seed=seed, q=result.q)
+                try:
+                    obs = perception.perceive(
+                        world.render("wrist", 640, 480), result.q, 0.08, mirrored=True
+                    )
+                except CannotPerceive:
+                    continue
+                close = _nearest(obs.all, p)
+                cls = shape_class(obj)
+                if close is not None:
+                    close_seen += 1
+                    if close in obs.objects:
+                        close_conf += 1
+                        close_wrong += (close.shape_class, close.material) != (cls, obj.material)
+                far = _nearest(far_obs.uncertain, p)
+                if far is None or far.reason not in CLASS_REASONS:
+                    continue
+                unsure += 1
+                if close is None:
+                    continue
+                both = settle(far, close)
+                if both.confidence >= perception.config.min_confidence:
+                    settled += 1
+                    settled_wrong += (both.shape_class, both.material) != (cls, obj.material)
+    return {
+        "objects": objects_n,
+        "no_ik_solution": unreachable,
+        "close_view_detected": close_seen,
+        "close_view_confident": close_conf,
+        "close_view_confidently_wrong": close_wrong,
+        "overhead_class_uncertain": unsure,
+        "settled_by_both_views": settled,
+        "settled_wrongly": settled_wrong,
+    }
+
+
+def _close_main(args: argparse.Namespace, classifier: Classifier) -> dict[str, Any]:
+    counts = evaluate_close(args.scenes, classifier)
+    result = {
+        "benchmark": "perception_close_look",
+        "scenes": args.scenes,
+        **counts,
+        "machine": machine(),
+    }
+    rows: list[list[object]] = [["measure", "value"], *[[k, v] for k, v in counts.items()]]
+    print_report(
+        "The closer look (wrist camera 10 cm above each object, normal light)", result, rows
+    )
+    if args.json:
+        with open(args.json, "w") as f:
+            json.dump(result, f, indent=2)
+    return result
+
+
 def _verdict(name: str, value: float) -> str:
     if name not in TARGETS:
         return ""
@@ -212,10 +320,17 @@ def main(argv: list[str] | None = None) -> dict[str, Any]:
         action="store_true",
         help="classify each crop also mirrored and average (the supervisor's confirming look)",
     )
+    parser.add_argument(
+        "--close-look",
+        action="store_true",
+        help="evaluate the supervisor's closer look with the wrist camera instead",
+    )
     args = parser.parse_args(argv)
     pin_one_core()
     torch.set_num_threads(1)
     classifier = Classifier.load()
+    if args.close_look:
+        return _close_main(args, classifier)
     results = {
         light: evaluate(light, args.scenes, classifier, args.mirrored)
         for light in ("normal", "dim")

@@ -89,6 +89,7 @@ from adaptarm.models import constants as C
 from adaptarm.models.catalog import Catalog, Shape, load_catalog, shape_volume
 from adaptarm.models.robot import Q_VIEW, RobotConfig, palm_zone_directions
 from adaptarm.perception.obstacles import ObstacleWatch, PerceivedObstacle
+from adaptarm.perception.pipeline import settle
 from adaptarm.sim.gripper import GripperCommand
 from adaptarm.sim.render import Frame
 from adaptarm.sim.scenario import EXPECTED_CODES, BinSpec, Scenario
@@ -780,18 +781,6 @@ def _class_uncertain(est: Any) -> bool:
     return getattr(base, "reason", "") in ("shape_uncertain", "material_uncertain") and bool(
         getattr(base, "shape_probabilities", ()) and getattr(base, "material_probabilities", ())
     )
-
-
-def _combined(a: dict[str, float], b: dict[str, float]) -> dict[str, float]:
-    """Two views' class probabilities combined as independent evidence: the normalised product.
-
-    With a uniform prior over the classes, each view's posterior is proportional to its
-    likelihood, so the posterior given both is proportional to the product; a class absent
-    from either view has probability 0. Empty if the views share no probability.
-    """
-    product = {k: a[k] * b.get(k, 0.0) for k in a}
-    total = sum(product.values())
-    return {k: v / total for k, v in product.items()} if total > 0.0 else {}
 
 
 def _label(est: Any) -> str:
@@ -1749,8 +1738,6 @@ class Supervisor:
         base = getattr(est, "estimate", est)
         entry: tuple[Any, Any, float] = (est, None, math.inf)
         self._closer.append(entry)
-        prior_s = dict(base.shape_probabilities)
-        prior_m = dict(base.material_probabilities)
         self._neighbours = self._neighbours_around(scene, est)
         try:
             q_now = io.sensors().q
@@ -1772,15 +1759,7 @@ class Supervisor:
             self._event("looked_closer", object=label, result="not seen")
             return
         near = getattr(close, "estimate", close)
-        shape_p = _combined(prior_s, dict(getattr(near, "shape_probabilities", ())))
-        material_p = _combined(prior_m, dict(getattr(near, "material_probabilities", ())))
-        p_s = shape_p.get(near.shape_class, 0.0)
-        p_m = material_p.get(near.material, 0.0)
-        occlusion = float(near.detection.confidence)
-        # the close view's confidence with its class probabilities replaced by the combined
-        # ones: its occlusion and light factors stay
-        own = float(near.shape_probability) * float(near.material_probability)
-        confidence = float(near.confidence) * p_s * p_m / own if own > 0.0 else 0.0
+        both = settle(base, near)
         fields = {
             "object": label,
             "seen_as": _label(near),
@@ -1788,24 +1767,18 @@ class Supervisor:
                 "shape_probability": round(float(near.shape_probability), 3),
                 "material_probability": round(float(near.material_probability), 3),
             },
-            "shape_probability": round(p_s, 3),
-            "material_probability": round(p_m, 3),
-            "occlusion": round(occlusion, 3),
-            "confidence": round(confidence, 3),
+            "shape_probability": round(both.shape_probability, 3),
+            "material_probability": round(both.material_probability, 3),
+            "occlusion": round(float(near.detection.confidence), 3),
+            "confidence": round(both.confidence, 3),
         }
         needed = float(getattr(self.perception, "min_confidence", 1.0))
-        if not confidence >= needed or self._bin_for(near.material) is None:
+        if not both.confidence >= needed or self._bin_for(near.material) is None:
             self._event("looked_closer", result="still uncertain", **fields)
             return
-        plausible = [m for m, p in material_p.items() if p >= CLOSER_PLAUSIBLE]
+        plausible = [m for m, p in both.material_probabilities if p >= CLOSER_PLAUSIBLE]
         crush = min(self.catalog.material(m).crush_force for m in plausible)
-        settled = dataclasses.replace(
-            near,
-            shape_probability=p_s,
-            material_probability=p_m,
-            confidence=confidence,
-            reason="",
-        )
+        settled = dataclasses.replace(both, reason="")
         self._closer[-1] = (est, settled, crush)
         self._event(
             "looked_closer", result="confident", plausible=plausible, crush_limit=crush, **fields

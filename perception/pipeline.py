@@ -342,3 +342,56 @@ class Perception:
                 zip(clf.material_classes, (float(x) for x in p.material), strict=True)
             ),
         )
+
+
+def combine_views(a: dict[str, float], b: dict[str, float]) -> dict[str, float]:
+    """Two views' class probabilities combined as independent evidence: the normalised product.
+
+    With a uniform prior over the classes, each view's posterior is proportional to its
+    likelihood, so the posterior given both is proportional to the product; a class absent
+    from either view has probability 0.
+
+    Args:
+        a: One view's probability of each class.
+        b: The other view's.
+
+    Returns:
+        The combined probability of each class of ``a``; empty if the views share no
+        probability.
+    """
+    product = {k: a[k] * b.get(k, 0.0) for k in a}
+    total = sum(product.values())
+    return {k: v / total for k, v in product.items()} if total > 0.0 else {}
+
+
+def settle(far: ObjectEstimate, close: ObjectEstimate) -> ObjectEstimate:
+    """``close`` with the evidence of both views: the supervisor's closer look.
+
+    The close view's classes keep their names; their probabilities become the combined ones
+    (:func:`combine_views` of the two views' answers), and the confidence is the close view's
+    with its class probabilities replaced by those (its occlusion and light factors stay).
+    Whether that is confident enough is the caller's to decide (``reason`` is the close
+    view's).
+
+    Args:
+        far: The view that left the object uncertain (the overhead camera's).
+        close: The closer view of the same object.
+
+    Returns:
+        The combined estimate; its ``shape_probabilities`` and ``material_probabilities`` are
+        the combined ones.
+    """
+    shapes = combine_views(dict(far.shape_probabilities), dict(close.shape_probabilities))
+    materials = combine_views(dict(far.material_probabilities), dict(close.material_probabilities))
+    p_s = shapes.get(close.shape_class, 0.0)
+    p_m = materials.get(close.material, 0.0)
+    own = close.shape_probability * close.material_probability
+    confidence = close.confidence * p_s * p_m / own if own > 0.0 else 0.0
+    return dataclasses.replace(
+        close,
+        shape_probability=p_s,
+        material_probability=p_m,
+        confidence=float(confidence),
+        shape_probabilities=tuple(shapes.items()),
+        material_probabilities=tuple(materials.items()),
+    )

@@ -456,3 +456,39 @@ def test_empty_scenario_cell_map_has_table_only() -> None:
     assert cell.fixtures == () and cell.bins == ()
     with pytest.raises(KeyError, match="no bin"):
         cell.bin("bin_metal")
+
+
+def test_settle_combines_both_views_and_keeps_the_close_views_other_factors() -> None:
+    """The close view's classes, the normalised product's probabilities, its occlusion kept.
+
+    The overhead view says metal 0.61 / glass 0.39 (shape sure); the close view metal 0.89 /
+    glass 0.11, 20 % occluded (confidence 0.89 × 0.8): combined metal 0.927, confidence
+    0.927 × 0.8.
+    """
+    from adaptarm.perception.pipeline import ObjectEstimate, settle
+
+    def est(metal: float, occlusion: float) -> ObjectEstimate:
+        return ObjectEstimate(
+            detection=None,
+            shape="box",  # type: ignore[arg-type]
+            lying=False,
+            shape_class="box",
+            material="metal",
+            shape_probability=1.0,
+            material_probability=metal,
+            confidence=metal * occlusion,
+            position=np.array([0.5, -0.05, 0.02]),
+            yaw=0.0,
+            size=(0.05, 0.04, 0.04),
+            reason="material_uncertain",
+            time=0.0,
+            shape_probabilities=(("box", 1.0), ("sphere", 0.0)),
+            material_probabilities=(("metal", metal), ("glass", 1.0 - metal)),
+        )
+
+    both = settle(est(0.61, 1.0), est(0.89, 0.8))
+    metal = 0.61 * 0.89 / (0.61 * 0.89 + 0.39 * 0.11)
+    assert both.material == "metal" and both.material_probability == pytest.approx(metal)
+    assert both.confidence == pytest.approx(metal * 0.8)
+    assert dict(both.material_probabilities)["glass"] == pytest.approx(1.0 - metal)
+    assert dict(both.shape_probabilities) == {"box": 1.0, "sphere": 0.0}

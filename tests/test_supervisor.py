@@ -20,6 +20,7 @@ from adaptarm.api import run
 from adaptarm.controller.supervisor import Phase, Supervisor, SupervisorConfig
 from adaptarm.errors import ConfigError
 from adaptarm.models import constants as C
+from adaptarm.perception.pipeline import combine_views
 from adaptarm.runlog import read_events
 from adaptarm.sim.scenario import load_scenario, scenario_from_dict
 from adaptarm.sim.world import World
@@ -309,13 +310,11 @@ def test_an_object_given_up_beside_a_delivered_one_is_tried_once_more():
 
 def test_two_views_combine_as_independent_evidence():
     """The combined probabilities are the normalised product; a class one view rules out is 0."""
-    from adaptarm.controller.supervisor import _combined
-
-    both = _combined({"metal": 0.61, "glass": 0.39}, {"metal": 0.89, "glass": 0.11})
+    both = combine_views({"metal": 0.61, "glass": 0.39}, {"metal": 0.89, "glass": 0.11})
     assert both["metal"] == pytest.approx(0.61 * 0.89 / (0.61 * 0.89 + 0.39 * 0.11))
     assert sum(both.values()) == pytest.approx(1.0)
-    assert _combined({"a": 0.5, "b": 0.5}, {"a": 1.0})["b"] == 0.0
-    assert _combined({"a": 1.0}, {"b": 1.0}) == {}
+    assert combine_views({"a": 0.5, "b": 0.5}, {"a": 1.0})["b"] == 0.0
+    assert combine_views({"a": 1.0}, {"b": 1.0}) == {}
 
 
 def test_a_hand_landing_on_its_object_backs_up_instead_of_pressing(tmp_path):
