@@ -48,7 +48,9 @@ from scipy.spatial.transform import Rotation
 from adaptarm.benchmarks._timing import machine, pin_one_core, print_report
 from adaptarm.controller.grasp import top_grasp_rotation
 from adaptarm.controller.ik import IkSolver
-from adaptarm.models.robot import Q_VIEW
+from adaptarm.controller.supervisor import CLOSER_PLAUSIBLE
+from adaptarm.errors import NoSolutionFound
+from adaptarm.models.robot import Q_READY, Q_VIEW
 from adaptarm.perception.cellmap import CellMap
 from adaptarm.perception.classifier import Classifier
 from adaptarm.perception.dataset import (
@@ -59,7 +61,13 @@ from adaptarm.perception.dataset import (
     random_scenario,
     shape_class,
 )
-from adaptarm.perception.pipeline import CannotPerceive, ObjectEstimate, Perception, settle
+from adaptarm.perception.pipeline import (
+    CannotPerceive,
+    ObjectEstimate,
+    Perception,
+    plausible_materials,
+    settle,
+)
 from adaptarm.sim.scenario import Scenario, load_scenario
 from adaptarm.sim.world import World
 
@@ -224,7 +232,8 @@ def evaluate_close(n: int, classifier: Classifier) -> dict[str, Any]:
     ik = IkSolver()
     objects_n = unreachable = 0
     close_seen = close_conf = close_wrong = 0
-    unsure = settled = settled_wrong = 0
+    unsure = settled = settled_wrong = wrong_bounded = 0
+    cases: list[dict[str, Any]] = []  # every overhead class-uncertain object
     pipelines: dict[Any, Perception] = {}
     for _, scenario, seed in _scenes("normal", n):
         cell = CellMap.from_scenario(scenario)
@@ -245,8 +254,9 @@ def evaluate_close(n: int, classifier: Classifier) -> dict[str, Any]:
                 T = np.eye(4)
                 T[:3, :3] = top_grasp_rotation(0.0)
                 T[:3, 3] = p + np.array([0.0, 0.0, CLOSE_HEIGHT])
-                result = ik.solve(T, Q_VIEW)
-                if not result.converged:
+                try:
+                    result = ik.solve(T, Q_READY)
+                except NoSolutionFound:
                     unreachable += 1
                     continue
                 world.reset(seed=seed, q=result.q)
@@ -270,9 +280,27 @@ def evaluate_close(n: int, classifier: Classifier) -> dict[str, Any]:
                 if close is None:
                     continue
                 both = settle(far, close)
-                if both.confidence >= perception.config.min_confidence:
-                    settled += 1
-                    settled_wrong += (both.shape_class, both.material) != (cls, obj.material)
+                ok = both.confidence >= perception.config.min_confidence
+                wrong = (both.shape_class, both.material) != (cls, obj.material)
+                # the supervisor squeezes under the crush limit of every plausible material
+                bounded = obj.material in plausible_materials(
+                    far, close, both, threshold=CLOSER_PLAUSIBLE
+                )
+                settled += ok
+                settled_wrong += ok and wrong
+                wrong_bounded += ok and wrong and bounded
+                cases.append(
+                    {
+                        "scene": seed,
+                        "truth": f"{obj.material} {cls}",
+                        "overhead": f"{far.material} {far.shape_class} {far.confidence:.2f}",
+                        "close": f"{close.material} {close.shape_class} {close.confidence:.2f}",
+                        "combined": f"{both.material} {both.shape_class} {both.confidence:.2f}",
+                        "settled": ok,
+                        "right": not wrong,
+                        "true_material_plausible": bounded,
+                    }
+                )
     return {
         "objects": objects_n,
         "no_ik_solution": unreachable,
@@ -282,6 +310,8 @@ def evaluate_close(n: int, classifier: Classifier) -> dict[str, Any]:
         "overhead_class_uncertain": unsure,
         "settled_by_both_views": settled,
         "settled_wrongly": settled_wrong,
+        "settled_wrongly_squeezed_for_the_true_material": wrong_bounded,
+        "cases": cases,
     }
 
 
@@ -293,7 +323,10 @@ def _close_main(args: argparse.Namespace, classifier: Classifier) -> dict[str, A
         **counts,
         "machine": machine(),
     }
-    rows: list[list[object]] = [["measure", "value"], *[[k, v] for k, v in counts.items()]]
+    rows: list[list[object]] = [
+        ["measure", "value"],
+        *[[k, v] for k, v in counts.items() if k != "cases"],
+    ]
     print_report(
         "The closer look (wrist camera 10 cm above each object, normal light)", result, rows
     )

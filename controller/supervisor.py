@@ -89,7 +89,7 @@ from adaptarm.models import constants as C
 from adaptarm.models.catalog import Catalog, Shape, load_catalog, shape_volume
 from adaptarm.models.robot import Q_VIEW, RobotConfig, palm_zone_directions
 from adaptarm.perception.obstacles import ObstacleWatch, PerceivedObstacle
-from adaptarm.perception.pipeline import settle
+from adaptarm.perception.pipeline import plausible_materials, settle
 from adaptarm.sim.gripper import GripperCommand
 from adaptarm.sim.render import Frame
 from adaptarm.sim.scenario import EXPECTED_CODES, BinSpec, Scenario
@@ -135,8 +135,8 @@ WRIST_MATCH = 0.02
 #: Largest difference [m] between a box's two horizontal sides for it to count as square:
 #: either pinch fits alike, so a re-plan keeps the one in force (see ``Supervisor._plan_grasp``).
 SQUARE_TOLERANCE = 0.005
-#: Smallest probability [0, 1] a material keeps, after a closer look, for its crush limit to
-#: bound the squeeze of the object (see ``Supervisor._look_closer``).
+#: Smallest probability [0, 1] a material has in either view of a closer look, or in their
+#: combination, for its crush limit to bound the squeeze (see ``Supervisor._look_closer``).
 CLOSER_PLAUSIBLE = 0.02
 
 #: Distance [m] from a delivered object within which an object given up earlier (its grasps
@@ -1728,9 +1728,12 @@ class Supervisor:
         (their product, normalised); a combined estimate of the close view's own classes
         that is confident (``min_confidence`` of the perception, with the close view's
         occlusion and light) replaces the uncertain one for the rest of the episode, and every
-        material with a combined probability of at least ``CLOSER_PLAUSIBLE`` bounds its
-        squeeze (``_crush_limit``). The look is recorded either way (``looked_closer``), so
-        an object is looked at closely once per episode. The arm is left at the pre-grasp.
+        material with a probability of at least ``CLOSER_PLAUSIBLE`` in either view or in
+        their combination bounds its squeeze (``_crush_limit``): on held-out scenes
+        (``benchmarks/perception.py --close-look``) one object of 13 so settled was a glass
+        box read metal 0.60 from above and 0.98 from the pre-grasp. The look is recorded
+        either way (``looked_closer``), so an object is looked at closely once per episode.
+        The arm is left at the pre-grasp.
         """
         io = self._io
         assert io is not None
@@ -1776,7 +1779,7 @@ class Supervisor:
         if not both.confidence >= needed or self._bin_for(near.material) is None:
             self._event("looked_closer", result="still uncertain", **fields)
             return
-        plausible = [m for m, p in both.material_probabilities if p >= CLOSER_PLAUSIBLE]
+        plausible = plausible_materials(base, near, both, threshold=CLOSER_PLAUSIBLE)
         crush = min(self.catalog.material(m).crush_force for m in plausible)
         settled = dataclasses.replace(both, reason="")
         self._closer[-1] = (est, settled, crush)

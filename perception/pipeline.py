@@ -395,3 +395,13 @@ def settle(far: ObjectEstimate, close: ObjectEstimate) -> ObjectEstimate:
         shape_probabilities=tuple(shapes.items()),
         material_probabilities=tuple(materials.items()),
     )
+
+
+def plausible_materials(*estimates: ObjectEstimate, threshold: float) -> list[str]:
+    """The materials any of ``estimates`` gives at least ``threshold`` probability, sorted.
+
+    A decision combined from several views may be confidently wrong where one view was not
+    (a glass box read metal 0.60 from above and 0.98 from the wrist camera); what any view
+    still found plausible bounds what may be done to the object (its squeeze).
+    """
+    return sorted({m for est in estimates for m, p in est.material_probabilities if p >= threshold})

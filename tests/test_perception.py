@@ -465,7 +465,7 @@ def test_settle_combines_both_views_and_keeps_the_close_views_other_factors() ->
     glass 0.11, 20 % occluded (confidence 0.89 × 0.8): combined metal 0.927, confidence
     0.927 × 0.8.
     """
-    from adaptarm.perception.pipeline import ObjectEstimate, settle
+    from adaptarm.perception.pipeline import ObjectEstimate, plausible_materials, settle
 
     def est(metal: float, occlusion: float) -> ObjectEstimate:
         return ObjectEstimate(
@@ -492,3 +492,6 @@ def test_settle_combines_both_views_and_keeps_the_close_views_other_factors() ->
     assert both.confidence == pytest.approx(metal * 0.8)
     assert dict(both.material_probabilities)["glass"] == pytest.approx(1.0 - metal)
     assert dict(both.shape_probabilities) == {"box": 1.0, "sphere": 0.0}
+    sure = est(0.99, 1.0)  # glass 0.01: plausible only through the overhead view
+    assert plausible_materials(sure, threshold=0.02) == ["metal"]
+    assert plausible_materials(sure, est(0.61, 1.0), threshold=0.02) == ["glass", "metal"]
