@@ -291,15 +291,18 @@ def test_an_uncertain_low_resolution_look_is_confirmed_at_full_resolution():
 
     At the environment's 320 × 240 the overhead camera sees this upright metal cylinder
     (seed 131) with material confidence 0.63: uncertain. With the confirming look at the
-    camera's own size it is reported ``not_perceivable`` and never attempted; with the default
-    640 × 480 look (confidence 0.95) it is sorted into its bin.
+    camera's own size (and no closer look) it is reported ``not_perceivable`` and never
+    attempted; with the default 640 × 480 look (confidence 0.95) it is sorted into its bin, and
+    so it is at 320 × 240 when the closer look with the wrist camera is on (the default).
     """
     outcomes = {}
-    for confirm in (320, 640):
+    for confirm, closer in ((320, False), (640, True), (320, True)):
         env = ResidualEnv(
             EnvConfig(objects=("wood_block", "metal_cylinder", "plastic_box"), episode_time=20.0)
         )
-        env.supervisor.config = dataclasses.replace(env.supervisor.config, confirm_width=confirm)
+        env.supervisor.config = dataclasses.replace(
+            env.supervisor.config, confirm_width=confirm, look_closer=closer
+        )
         try:
             env.reset(seed=131, options={"disturbance": "nominal", "objects": ("metal_cylinder",)})
             zero = np.zeros(env.action_space.shape, dtype=np.float32)
@@ -307,11 +310,12 @@ def test_an_uncertain_low_resolution_look_is_confirmed_at_full_resolution():
                 *_, terminated, truncated, info = env.step(zero)
                 if terminated or truncated:
                     break
-            outcomes[confirm] = (env.outcome, bool(info["is_success"]))
+            outcomes[confirm, closer] = (env.outcome, bool(info["is_success"]))
         finally:
             env.close()
-    low, low_success = outcomes[320]
+    low, low_success = outcomes[320, False]
     assert [r.code for r in low.reports] == ["not_perceivable"]
     assert not low_success and not low.delivered and not low.failed
-    full, full_success = outcomes[640]
-    assert full_success and not full.reports and len(full.delivered) == 1
+    for key in ((640, True), (320, True)):
+        full, full_success = outcomes[key]
+        assert full_success and not full.reports and len(full.delivered) == 1, key
