@@ -2079,8 +2079,12 @@ class Supervisor:
                 # seen (pushed into a finger), or a finger landed on it. Pressing on would
                 # crush it: back up to the pre-grasp looking for it with both cameras. Seen
                 # moved, the descent starts anew on it; else the attempt fails (below) and
-                # the retry takes the other pinch.
+                # the retry takes the other pinch. Straight up first: a sighting elsewhere
+                # while the fingers are still down among the objects would send the hand
+                # sideways through them (`cluttered` seed 1042: a finger dragged over a glass
+                # cylinder, 55.8 N against its 25 N).
                 self._event("descent_contact", force=self._descent_contact)
+                yield from self._line(grasp.T_pregrasp, self.config.lift_speed, tolerance=0.01)
                 found = yield from self._track_over(est, grasp, alternative, lost=True)
                 shift = np.asarray(found.position)[:2] - np.asarray(est.position)[:2]
                 if float(np.linalg.norm(shift)) <= self.config.moved_threshold:

@@ -7,6 +7,7 @@ here is the controller's; the camera pipeline is tested in test_perception.py, a
 
 from __future__ import annotations
 
+import contextlib
 import dataclasses
 import math
 from pathlib import Path
@@ -333,6 +334,60 @@ def test_a_hand_landing_on_its_object_backs_up_instead_of_pressing(tmp_path):
         assert contacts, [e["event"] for e in events]
         assert sup.safety.report.total == 0, sup.safety.report.counts
         assert not world.truth()[0].damaged
+
+
+def test_after_a_descent_contact_the_hand_rises_before_it_moves_sideways():
+    """A finger on the block stops the descent; the block "seen" 5 cm away is gone to from above.
+
+    Perception 3 cm off puts a finger on the block's top; at the contact the oracle's error
+    becomes 8 cm, so the look for the block finds it 5 cm from where the hand came down. The
+    hand first backs up straight to the pre-grasp and only then heads over: in `cluttered`
+    seed 1042 the sideways move began at the contact height and dragged a finger over a glass
+    cylinder (55.8 N against its 25 N).
+    """
+    scenario = load_scenario(Path(__file__).parent / "scenarios" / "tiny.toml")
+    world = World(scenario, seed=0)
+    try:
+        world.reset(seed=0, episode=0)
+        perception = OraclePerception(world, bias=(0.03, 0.03, 0.0))
+        events: list[dict] = []
+        contact: list[np.ndarray] = []
+        path: list[np.ndarray] = []
+
+        def on_event(event: dict) -> None:
+            events.append(event)
+            if event["event"] == "descent_contact" and not contact:
+                contact.append(world.tcp_pose()[:3, 3].copy())
+                perception.bias = np.array([0.08, 0.03, 0.0])
+
+        step = world.step
+
+        def stepped(*args, **kwargs):
+            step(*args, **kwargs)
+            if contact:
+                path.append(world.tcp_pose()[:3, 3].copy())
+
+        world.step = stepped  # type: ignore[method-assign]
+        sup = Supervisor(
+            scenario,
+            perception,
+            config=SupervisorConfig(episode_time=12.0, max_attempts=1),
+            on_event=on_event,
+            physics_dt=world.timestep,
+        )
+        gen = sup.episode(world, 0)
+        with contextlib.suppress(StopIteration):
+            while True:
+                next(gen)
+        assert contact, [e["event"] for e in events]
+        track = np.array(path)
+        sideways = np.linalg.norm(track[:, :2] - contact[0][:2], axis=1)
+        first = int(np.argmax(sideways > 0.01))
+        assert sideways[first] > 0.01, "the hand never headed for the new sighting"
+        assert track[first, 2] > contact[0][2] + 0.05, (track[first, 2], contact[0][2])
+        assert sup.safety.report.total == 0 and not world.truth()[0].damaged
+    finally:
+        world.close()
 
 
 def test_a_noisy_wrist_sensor_does_not_stop_the_guarded_moves(tmp_path):
