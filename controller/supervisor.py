@@ -1721,19 +1721,19 @@ class Supervisor:
     def _look_closer(self, scene: Any, est: Any) -> Step[None]:
         """Look at an uncertain object from its pre-grasp pose with the wrist camera.
 
-        The overhead camera sees a 5 cm object in ~300 pixels of a 640 × 480 frame, the wrist
-        camera at the pre-grasp in ~10 000: `cluttered` seed 1012's aluminium box read metal
-        0.61 / glass 0.39 from above at the final look, and metal 0.89 / glass 0.11 from the
-        pre-grasp. The two views' class probabilities are combined as independent evidence
-        (their product, normalised); a combined estimate of the close view's own classes
-        that is confident (``min_confidence`` of the perception, with the close view's
-        occlusion and light) replaces the uncertain one for the rest of the episode, and every
-        material with a probability of at least ``CLOSER_PLAUSIBLE`` in either view or in
-        their combination bounds its squeeze (``_crush_limit``): on held-out scenes
-        (``benchmarks/perception.py --close-look``) one object of 13 so settled was a glass
-        box read metal 0.60 from above and 0.98 from the pre-grasp. The look is recorded
-        either way (``looked_closer``), so an object is looked at closely once per episode.
-        The arm is left at the pre-grasp.
+        The overhead camera sees a 5 cm object in ~300 pixels of a 640 × 480 frame, the
+        wrist camera at the pre-grasp in ~10 000: `cluttered` seed 1012's aluminium box read
+        metal 0.61 / glass 0.39 from above at the final look, and metal 0.89 / glass 0.11 in
+        a wrist view from just above it. The two views' class probabilities are combined as
+        independent evidence (their product, normalised); a combined estimate of the close
+        view's own classes that is confident (``min_confidence`` of the perception, with the
+        close view's occlusion and light) replaces the uncertain one for the rest of the
+        episode, and every material with a probability of at least ``CLOSER_PLAUSIBLE`` in
+        either view or in their combination bounds its squeeze (``_crush_limit``): on
+        held-out scenes (``benchmarks/perception.py --close-look``) one object of 13 so
+        settled was a glass box read metal 0.60 from above and 0.98 from the pre-grasp. The
+        look is recorded either way (``looked_closer``), so an object is looked at closely
+        once per episode. The arm is left at the pre-grasp.
         """
         io = self._io
         assert io is not None
