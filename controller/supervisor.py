@@ -139,6 +139,10 @@ SQUARE_TOLERANCE = 0.005
 #: combination, for its crush limit to bound the squeeze (see ``Supervisor._look_closer``).
 CLOSER_PLAUSIBLE = 0.02
 
+#: Distance [m] within which two estimates' centres are taken for the same object (an earlier
+#: attempt, report, give-up or closer look at it).
+SAME_PLACE = 0.03
+
 #: Distance [m] from a delivered object within which an object given up earlier (its grasps
 #: failed) is tried once more: the delivered one may have been what blocked its fingers.
 UNBLOCK_RADIUS = 0.1
@@ -773,6 +777,12 @@ def _with_settled(scene: Any, looked: Callable[[Any], tuple[Any, Any, float] | N
     object.__setattr__(out, "objects", [*scene.objects, *settled])
     object.__setattr__(out, "uncertain", unsure)
     return out
+
+
+def _same_place(a: npt.ArrayLike, b: npt.ArrayLike) -> bool:
+    """Whether two positions are horizontally within ``SAME_PLACE`` (the same object)."""
+    d = np.asarray(a, dtype=np.float64)[:2] - np.asarray(b, dtype=np.float64)[:2]
+    return float(np.linalg.norm(d)) < SAME_PLACE
 
 
 def _class_uncertain(est: Any) -> bool:
@@ -1559,9 +1569,7 @@ class Supervisor:
                 foreign = self._foreign_in_bins(frame)
 
                 def unhandled(est: Any) -> bool:
-                    return not any(
-                        np.linalg.norm(np.asarray(est.position)[:2] - p[:2]) < 0.03 for p in handled
-                    )
+                    return not any(_same_place(est.position, p) for p in handled)
 
                 def fresh(est: Any) -> bool:
                     return not self._in_bin(est) and unhandled(est)
@@ -1656,7 +1664,7 @@ class Supervisor:
                     pending = released
                     self._unblock(aimed_at, gave_up, handled, retried)
                 elif len(self._outcome.failed) > failures and not any(
-                    float(np.linalg.norm(p[:2] - aimed_at[:2])) < 0.03 for p in retried
+                    _same_place(p, aimed_at) for p in retried
                 ):
                     gave_up.append((aimed_at, self._outcome.failed[-1]))
         except _Stop:
@@ -1697,16 +1705,8 @@ class Supervisor:
             self._event("retry_freed", object=label)
 
     def _looked_closer(self, est: Any) -> tuple[Any, Any, float] | None:
-        """This episode's closer look at the object of ``est`` (within 3 cm), or None."""
-        p = np.asarray(est.position)[:2]
-        return next(
-            (
-                entry
-                for entry in self._closer
-                if float(np.linalg.norm(np.asarray(entry[0].position)[:2] - p)) < 0.03
-            ),
-            None,
-        )
+        """This episode's closer look at the object of ``est`` (``SAME_PLACE``), or None."""
+        return next((e for e in self._closer if _same_place(e[0].position, est.position)), None)
 
     def _crush_limit(self, est: Any) -> float:
         """The crush limit [N] to squeeze ``est`` under.
@@ -1715,7 +1715,7 @@ class Supervisor:
         material the look left plausible.
         """
         limit = self.catalog.material(est.material).crush_force
-        closer = self._looked_closer(est) if self._closer else None
+        closer = self._looked_closer(est)
         return limit if closer is None else min(limit, closer[2])
 
     def _look_closer(self, scene: Any, est: Any) -> Step[None]:
