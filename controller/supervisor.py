@@ -2183,7 +2183,7 @@ class Supervisor:
                 break
             t_frame = io.time
             _, scene = yield from self._perceive(C.WRIST_CAMERA)
-            seen = self._tracked(scene, est, 0.05) if scene.ok else None
+            seen = self._tracked(scene, est, 0.05, nearer_than_others=True) if scene.ok else None
             if seen is not None:
                 xy = np.asarray(seen.position)[:2]
                 moved = float(np.linalg.norm(xy - np.asarray(est.position)[:2]))
@@ -2311,6 +2311,8 @@ class Supervisor:
         radius: float,
         unsure_radius: float = WRIST_MATCH,
         others: tuple[FloatArray, ...] = (),
+        *,
+        nearer_than_others: bool = False,
     ) -> Any:
         """The target in a wrist frame: :meth:`_nearest`, or the same object seen unsurely.
 
@@ -2328,8 +2330,23 @@ class Supervisor:
         (:func:`_similar_footprint`): the last sliver of a top the open fingers hide, seen as a
         small uncertain object, lies off the object's centre (seen: 1.5 cm on a glass
         cylinder, read as a push).
+
+        ``nearer_than_others`` (the approach and the descent): a sure wrist detection nearer to
+        where another object was seen when the target was chosen than to the estimate is that
+        object, not the target moved (:meth:`_nearer_another`): the wrist camera's detections
+        carry no track, and with the target hidden or missed, the look-alike beside it is the
+        nearest of its class within ``radius`` (`cluttered` seed 1042: a wooden box 5 cm from
+        the target taken for it during the descent, a finger then put on the target; seeds
+        1001, 1011, 1023, 1026 and 1038: the same 5 cm jump on the approach).
         """
         seen = self._nearest(scene, est, radius)
+        if (
+            nearer_than_others
+            and seen is not None
+            and getattr(seen, "track_id", -1) < 0
+            and self._nearer_another(np.asarray(seen.position)[:2], est)
+        ):
+            seen = None
         if seen is not None or not scene.ok:
             return seen
         p = np.asarray(est.position)[:2]
@@ -2348,6 +2365,25 @@ class Supervisor:
         if best is None:
             return None
         return dataclasses.replace(est, position=np.asarray(best.position))
+
+    def _nearer_another(self, xy: FloatArray, est: Any) -> bool:
+        """Whether ``xy`` lies nearer to where another object was seen than to ``est``.
+
+        The others are ``_others_xy`` (seen when the target was chosen), less any within
+        ``2·WRIST_MATCH`` of ``est``: once the target has been followed to a place, what was
+        seen there is the target. So a detection this rejects lies more than half the ≥ 4 cm
+        between the estimate and that object from the estimate (> 2 cm, twice
+        ``moved_threshold``). A target truly pushed that far toward a neighbour is lost to the
+        wrist camera, not followed to the wrong object: the approach then looks with the
+        overhead camera, whose tracks tell the two apart, and a descent finishes as planned,
+        with the grasp check to catch a miss.
+        """
+        p = np.asarray(est.position)[:2]
+        d = float(np.linalg.norm(xy - p))
+        return any(
+            float(np.linalg.norm(o - p)) >= 2.0 * WRIST_MATCH and float(np.linalg.norm(xy - o)) < d
+            for o in self._others_xy
+        )
 
     def _nearest(self, scene: Any, est: Any, radius: float) -> Any:
         """The perceived object most likely to be ``est`` again: same class, within ``radius``.
@@ -2408,7 +2444,7 @@ class Supervisor:
             if not scene.ok:
                 seen = None
             elif camera == C.WRIST_CAMERA:
-                seen = self._tracked(scene, est, 0.05)
+                seen = self._tracked(scene, est, 0.05, nearer_than_others=True)
             else:
                 seen = self._nearest(scene, est, 0.15)
             if seen is None:

@@ -682,6 +682,47 @@ def test_a_neighbour_tracked_when_the_target_was_chosen_is_never_the_target():
     assert sup._nearest(Scene(ok=True, objects=[moved]), a, 0.15) is moved
 
 
+def test_a_wrist_detection_where_a_neighbour_was_seen_is_not_the_target_moved():
+    """On the approach and the descent, a look-alike nearer to a neighbour's place is the neighbour.
+
+    ``cluttered``, seed 1042: the wrist camera missed the wood box the hand was descending to
+    and found the one 5 cm beside it (its detections carry no track); taken for the target
+    moved, it turned the descent, and a finger landed on the first box. Nearer to the
+    estimate than to the neighbour's place, a detection is still the target moved; and once
+    the target has been followed to a place, what was seen there does not count.
+    """
+    import dataclasses
+
+    from adaptarm.controller.perceiver import Scene
+
+    sup, a = _tiny_supervisor_and_block((0.40, -0.05, 0.025))
+    b = dataclasses.replace(a, track_id=-100, position=np.array([0.45, -0.05, 0.025]))
+    sup._aim_at(Scene(ok=True, objects=[a, dataclasses.replace(b, track_id=4)]), a)
+    np.testing.assert_allclose(sup._others_xy, [b.position[:2]])
+    wrist = Scene(ok=True, objects=[b])
+    assert sup._tracked(wrist, a, 0.05) is b  # the tracker without the rule (the track stage)
+    assert sup._tracked(wrist, a, 0.05, nearer_than_others=True) is None
+
+    def at(x):
+        return dataclasses.replace(b, position=np.array([x, -0.05, 0.025]))
+
+    # pushed 2.4 cm toward the neighbour: still nearer the estimate; 2.6 cm: lost, not followed
+    assert sup._tracked(Scene(ok=True, objects=[at(0.424)]), a, 0.05, nearer_than_others=True)
+    near_b = Scene(ok=True, objects=[at(0.426)])
+    assert sup._tracked(near_b, a, 0.05, nearer_than_others=True) is None
+    # the target seen unsurely where it is, beside the sure neighbour: the target
+    inner = type("Est", (), {"reason": "shape_uncertain"})()
+    unsure = dataclasses.replace(at(0.405), confidence=0.4, estimate=inner)
+    found = sup._tracked(
+        Scene(ok=True, objects=[b], uncertain=[unsure]), a, 0.05, nearer_than_others=True
+    )
+    assert found is not None and found.track_id == 3
+    np.testing.assert_allclose(found.position[0], 0.405)
+    # followed to the neighbour's place (an earlier re-aim): what is seen there is the target
+    there = dataclasses.replace(a, position=np.array([0.449, -0.05, 0.025]))
+    assert sup._tracked(wrist, there, 0.05, nearer_than_others=True) is b
+
+
 def _wood_block_in_bin_metal(offset: tuple[float, float]):
     """``tiny`` with a second bin (``bin_metal``), and a setup that puts the block in it."""
     data = load_scenario(Path(__file__).parent / "scenarios" / "tiny.toml").to_dict()
