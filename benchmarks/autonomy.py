@@ -4,13 +4,15 @@ Run: ``.venv/bin/python benchmarks/autonomy.py [--episodes 50] [--scenarios defa
 [--out runs/bench_autonomy] [--first K]`` (``--first`` starts at seed 1000 + K, so that two
 processes can share a run: ``--episodes 25`` and ``--episodes 25 --first 25``; then
 ``--merge DIR,DIR`` adds up the runs recorded in those ``--out`` folders without playing any
-episode; ``--resume`` continues a killed run in ``--out`` with the same arguments). Prints JSON
-then a table against the issue's targets (MPC alone, no learning): default ≥ 98 % delivered,
-moving ≥ 95 %, cluttered ≥ 95 %, dim-light ≥ 90 % delivered or correctly reported, infeasible
-100 % of bad objects reported; 0 crushed, 0 safety violations everywhere; real-time factor ≥ 1
-with the cameras on. Reaction latencies are also given per stage of the ``target_moved``
-event that closed them (``approach``, ``track``, ``descent``: the cameras saw the change;
-``retry``: the object was pushed while the fingers hid it, found after the failed grasp).
+episode, each seed once, from the last folder that has it, so that seeds played again on newer
+code replace their old episodes; ``--resume`` continues a killed run in ``--out`` with the same
+arguments). Prints JSON then a table against the issue's targets (MPC alone, no learning):
+default ≥ 98 % delivered, moving ≥ 95 %, cluttered ≥ 95 %, dim-light ≥ 90 % delivered or
+correctly reported, infeasible 100 % of bad objects reported; 0 crushed, 0 safety violations
+everywhere; real-time factor ≥ 1 with the cameras on. Reaction latencies are also given per
+stage of the ``target_moved`` event that closed them (``approach``, ``track``, ``descent``:
+the cameras saw the change; ``retry``: the object was pushed while the fingers hid it, found
+after the failed grasp).
 """
 
 from __future__ import annotations
@@ -51,11 +53,14 @@ def _percentiles(values: list[float]) -> dict[str, float]:
     }
 
 
-def latency_by_stage(folders: list[Path]) -> dict[str, dict[str, float]]:
+def latency_by_stage(
+    folders: list[Path], kept: set[tuple[Path, int]] | None = None
+) -> dict[str, dict[str, float]]:
     """Graded reaction latencies [ms] per stage, from the runs' event logs.
 
     The stages of ``target_moved`` (an object moved), and ``obstacle`` (an obstacle appeared:
-    to the first look that saw it).
+    to the first look that saw it). ``kept``: only these (folder, episode index) pairs (see
+    :func:`kept_episodes`); None keeps every episode.
     """
     stages: dict[str, list[float]] = {}
     for folder in folders:
@@ -63,6 +68,8 @@ def latency_by_stage(folders: list[Path]) -> dict[str, dict[str, float]]:
         if not path.exists():
             continue
         for e in read_events(path):
+            if kept is not None and (folder, e.get("episode")) not in kept:
+                continue
             graded = e.get("reaction_latency_graded")
             if graded is None:
                 continue
@@ -73,16 +80,37 @@ def latency_by_stage(folders: list[Path]) -> dict[str, dict[str, float]]:
     return {k: _percentiles(v) for k, v in sorted(stages.items())}
 
 
+def kept_episodes(folders: list[Path]) -> tuple[list[tuple[Path, dict[str, Any]]], list[int]]:
+    """The episode lines of several runs, each seed once: from the last folder that has it.
+
+    So a seed played again on newer code (a later folder) replaces its earlier episode.
+    Returns the kept (folder, line) pairs in seed order and the seeds that were replaced.
+    """
+    by_seed: dict[int, tuple[Path, dict[str, Any]]] = {}
+    replaced: set[int] = set()
+    for folder in folders:
+        with open(folder / "episodes.jsonl", encoding="utf-8") as handle:
+            for text in handle:
+                if not text.strip():
+                    continue
+                line = json.loads(text)
+                seed = int(line["record"]["seed"])
+                if seed in by_seed:
+                    replaced.add(seed)
+                by_seed[seed] = (folder, line)
+    return [by_seed[k] for k in sorted(by_seed)], sorted(replaced)
+
+
 def merged(folders: list[Path]) -> dict[str, Any]:
     """The metrics of several runs of one scenario, added up from their ``episodes.jsonl``.
 
     The same sums as the run's own metrics: success = (delivered + correct reports) / objects,
-    real-time factor = simulated / wall time over all episodes.
+    real-time factor = simulated / wall time over all episodes. A seed in more than one
+    folder counts once, from the last of them (:func:`kept_episodes`); ``replaced_seeds``
+    lists those.
     """
-    lines = []
-    for folder in folders:
-        with open(folder / "episodes.jsonl", encoding="utf-8") as handle:
-            lines += [json.loads(x) for x in handle if x.strip()]
+    kept, replaced = kept_episodes(folders)
+    lines = [line for _, line in kept]
     records = [line["record"] for line in lines]
     objects = sum(r["objects"] for r in records)
     sim = sum(r["sim_time"] for r in records)
@@ -102,6 +130,7 @@ def merged(folders: list[Path]) -> dict[str, Any]:
         "reactions": len(latencies),
         "real_time_factor": sim / wall if wall > 0 else math.nan,
         "wall_time_s": wall,
+        "replaced_seeds": replaced,
     }
 
 
@@ -146,9 +175,14 @@ def main(argv: list[str] | None = None) -> dict[str, Any]:
         ]
     ]
     for name in args.scenarios.split(","):
+        kept: set[tuple[Path, int]] | None = None
         if merge is not None:
             folders = [folder / Path(name).stem for folder in merge]
             m = merged(folders)
+            kept = {
+                (folder, int(line["record"]["episode"]))
+                for folder, line in kept_episodes(folders)[0]
+            }
         else:
             seed = SEED_BASE + args.first
             folders = [Path(args.out) / Path(name).stem]  # a built-in name, or a file
@@ -164,7 +198,7 @@ def main(argv: list[str] | None = None) -> dict[str, Any]:
             **{k: v for k, v in m.items() if k != "episodes_detail"},
             "target": target,
             "pass": ok,
-            "latency_by_stage_ms": latency_by_stage(folders),
+            "latency_by_stage_ms": latency_by_stage(folders, kept),
         }
         correct = sum(x["correct"] for x in m["infeasible"])
         rows.append(

@@ -67,6 +67,40 @@ def test_run_writes_config_events_metrics_and_report(default_run):
         assert (out / png).stat().st_size > 5000  # a real plot, not an empty canvas
 
 
+def test_merged_runs_count_each_seed_once_from_the_last_run(tmp_path):
+    """``benchmarks/autonomy.py --merge``: each seed once, from the last run that played it.
+
+    A seed played again on newer code replaces its earlier episode, in the sums and in the
+    latencies by stage.
+    """
+    import json
+
+    from adaptarm.benchmarks.autonomy import latency_by_stage, merged
+
+    def record(episode, seed, delivered, latencies):
+        rec = {"episode": episode, "seed": seed, "objects": 6, "delivered": delivered}
+        rec |= {"correct_reports": 0, "damaged": 6 - delivered, "dropped": 0}
+        rec |= {"safety_violations": 0, "sim_time": 60.0, "wall_time": 50.0, "error": None}
+        return {"record": rec, "infeasible": [], "latencies": latencies}
+
+    def write(folder, lines, events):
+        folder.mkdir(parents=True)
+        (folder / "episodes.jsonl").write_text("".join(json.dumps(x) + "\n" for x in lines))
+        (folder / "events.jsonl").write_text("".join(json.dumps(x) + "\n" for x in events))
+
+    moved = {"event": "target_moved", "stage": "descent", "reaction_latency_graded": 0.5}
+    old, new = tmp_path / "old" / "s", tmp_path / "new" / "s"
+    write(old, [record(0, 1000, 6, []), record(1, 1001, 5, [0.5])], [{"episode": 1, **moved}])
+    write(new, [record(0, 1001, 6, [])], [])
+    m = merged([old, new])
+    assert m["episodes"] == 2 and m["seeds"] == [1000, 1001]
+    assert m["replaced_seeds"] == [1001]
+    assert m["delivered_rate"] == 1.0 and m["damaged_objects"] == 0 and m["reactions"] == 0
+    assert latency_by_stage([old, new], {(old, 0), (new, 0)}) == {}
+    assert latency_by_stage([old, new])["descent"]["n"] == 1  # nothing dropped without kept
+    assert merged([new, old])["delivered_rate"] == 11 / 12  # the order decides
+
+
 @pytest.mark.expensive  # two camera episodes (~20 s); run resume itself is in test_resume.py
 def test_autonomy_benchmark_resumes_where_it_stopped(tmp_path, capsys):
     """``benchmarks/autonomy.py --resume`` adds episodes to a run without replaying any."""
