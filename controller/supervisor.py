@@ -121,6 +121,15 @@ LEFT_STEPS = 5
 RESIDUAL_SQUEEZE_FRACTION = 0.5
 #: How far [m] from where the rangefinder lost it the wrist camera looks for the object.
 LOST_RADIUS = 0.12
+#: Height [m] the fingertips clear every top near the hand by when it rises after a descent
+#: contact, before it may move sideways (see ``Supervisor._clear_above``).
+RISE_MARGIN = 0.02
+#: How far below its goal [m] that rise may end (the goal is as much higher): the arm need
+#: not settle there (settling to the 2–3 mm of the other lines took 0.9 s after a contact).
+RISE_TOLERANCE = 0.01
+#: Horizontal distance [m] from the hand within which a top counts for that rise: the object
+#: is looked for within ``LOST_RADIUS``, and the open fingers reach ~5 cm beyond the TCP.
+RISE_RADIUS = LOST_RADIUS + 0.05
 #: How far [m] inside an estimate's footprint a palm zone's hit must be to count as on the
 #: object: not on a neighbour's top beside it (a neighbour's ray, moving inward as the hand
 #: descends, would pass over the gap to the table), within perception's ~4 mm error.
@@ -2079,12 +2088,13 @@ class Supervisor:
                 # seen (pushed into a finger), or a finger landed on it. Pressing on would
                 # crush it: back up to the pre-grasp looking for it with both cameras. Seen
                 # moved, the descent starts anew on it; else the attempt fails (below) and
-                # the retry takes the other pinch. Straight up first: a sighting elsewhere
-                # while the fingers are still down among the objects would send the hand
-                # sideways through them (`cluttered` seed 1042: a finger dragged over a glass
-                # cylinder, 55.8 N against its 25 N).
+                # the retry takes the other pinch. Straight up first, until the fingertips
+                # clear every top nearby: a sighting elsewhere while the fingers are still
+                # down among the objects would send the hand sideways through them
+                # (`cluttered` seed 1042: a finger dragged over a glass cylinder, 55.8 N
+                # against its 25 N).
                 self._event("descent_contact", force=self._descent_contact)
-                yield from self._line(grasp.T_pregrasp, self.config.lift_speed, tolerance=0.01)
+                yield from self._rise_clear(est, grasp)
                 found = yield from self._track_over(est, grasp, alternative, lost=True)
                 shift = np.asarray(found.position)[:2] - np.asarray(est.position)[:2]
                 if float(np.linalg.norm(shift)) <= self.config.moved_threshold:
@@ -2223,6 +2233,53 @@ class Supervisor:
 
             yield from self._advance(end - io.time, arrived_or_left)
         return est, None
+
+    def _rise_clear(self, est: Any, grasp: Grasp) -> Step[None]:
+        """Rise straight up along a line until the fingertips clear the tops nearby.
+
+        The line goes to :meth:`_clear_above`; it ends as soon as the TCP is within
+        ``RISE_TOLERANCE`` below that goal's height (the arm need not come to rest there: the
+        next command takes the hand on up, or over to a new pre-grasp).
+        """
+        io = self._io
+        assert io is not None
+        goal = self._clear_above(est, grasp)
+        line = self._line_from_here(goal, self.config.lift_speed)
+        self.arm.set_target(line, min(self._speed(), 1.0))
+        height = float(goal[2, 3]) - RISE_TOLERANCE
+
+        def cleared() -> bool:
+            s = io.sensors()
+            return float(self.arm.mpc.tcp_pose(s.q, s.gripper_width).translation[2]) >= height
+
+        yield from self._advance(line.duration + 1.5, cleared)
+
+    def _clear_above(self, est: Any, grasp: Grasp) -> FloatArray:
+        """The TCP pose straight above the hand where its fingertips clear every top nearby.
+
+        The tops are the target's and those of the neighbours (other objects, a bin's walls)
+        within ``RISE_RADIUS`` of the hand, as seen when the target was chosen; the fingertips
+        (the pads' lower edge) end ``RISE_MARGIN`` above the highest (``RISE_TOLERANCE`` more:
+        the rise may end that much short of it), never higher than the pre-grasp; the hand
+        turns back to the grasp's orientation on the way. From there a move to any pre-grasp
+        (as high or higher) passes over them.
+        Rising all the way to the pre-grasp first (session 17) made the answer to an object
+        pushed into a finger 1.2–2.0 s late in `moving` (0.2–0.3 s before that rise).
+        """
+        io = self._io
+        assert io is not None
+        s = io.sensors()
+        here = self.arm.mpc.tcp_pose(s.q, s.gripper_width)
+        xy = here.translation[:2]
+        top = float(est.position[2]) + 0.5 * object_height(est.shape, est.size, est.lying)
+        for n in self._neighbours:
+            if float(np.linalg.norm(np.asarray(n.position)[:2] - xy)) <= RISE_RADIUS:
+                top = max(top, float(n.top))
+        z = top + PAD_HALF_HEIGHT + RISE_MARGIN + RISE_TOLERANCE
+        z = min(z, float(grasp.T_pregrasp[2, 3]))
+        T = np.array(grasp.T_pregrasp, dtype=np.float64)
+        T[:3, 3] = (xy[0], xy[1], max(z, float(here.translation[2])))
+        return T
 
     def _with_residual(self, force: float) -> float:
         """The squeeze ``force`` [N] with the residual's offset, kept in the learned envelope.

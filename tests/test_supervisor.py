@@ -341,10 +341,14 @@ def test_after_a_descent_contact_the_hand_rises_before_it_moves_sideways():
 
     Perception 3 cm off puts a finger on the block's top; at the contact the oracle's error
     becomes 8 cm, so the look for the block finds it 5 cm from where the hand came down. The
-    hand first backs up straight to the pre-grasp and only then heads over: in `cluttered`
-    seed 1042 the sideways move began at the contact height and dragged a finger over a glass
-    cylinder (55.8 N against its 25 N).
+    hand first backs up straight until its fingertips clear the block's top by ``RISE_MARGIN``
+    and only then heads over: in `cluttered` seed 1042 the sideways move began at the contact
+    height (0.9 cm above it) and dragged a finger over a glass cylinder (55.8 N against its
+    25 N).
     """
+    from adaptarm.controller.grasp import PAD_HALF_HEIGHT
+    from adaptarm.controller.supervisor import RISE_MARGIN
+
     scenario = load_scenario(Path(__file__).parent / "scenarios" / "tiny.toml")
     world = World(scenario, seed=0)
     try:
@@ -352,12 +356,14 @@ def test_after_a_descent_contact_the_hand_rises_before_it_moves_sideways():
         perception = OraclePerception(world, bias=(0.03, 0.03, 0.0))
         events: list[dict] = []
         contact: list[np.ndarray] = []
+        top: list[float] = []
         path: list[np.ndarray] = []
 
         def on_event(event: dict) -> None:
             events.append(event)
             if event["event"] == "descent_contact" and not contact:
                 contact.append(world.tcp_pose()[:3, 3].copy())
+                top.append(float(world.truth()[0].position[2]) + 0.025)  # the 5 cm block's
                 perception.bias = np.array([0.08, 0.03, 0.0])
 
         step = world.step
@@ -384,7 +390,10 @@ def test_after_a_descent_contact_the_hand_rises_before_it_moves_sideways():
         sideways = np.linalg.norm(track[:, :2] - contact[0][:2], axis=1)
         first = int(np.argmax(sideways > 0.01))
         assert sideways[first] > 0.01, "the hand never headed for the new sighting"
-        assert track[first, 2] > contact[0][2] + 0.05, (track[first, 2], contact[0][2])
+        # the fingertips (the pads' lower edge) clear the top by the margin, less the line's
+        # 3 mm arrival tolerance
+        fingertips = track[first, 2] - PAD_HALF_HEIGHT
+        assert fingertips > top[0] + RISE_MARGIN - 0.004, (fingertips, top[0], contact[0][2])
         assert sup.safety.report.total == 0 and not world.truth()[0].damaged
     finally:
         world.close()
@@ -461,18 +470,18 @@ def test_an_object_pushed_away_under_the_hand_is_missed_by_the_rangefinder_and_f
 def test_an_object_pushed_into_a_finger_is_followed_from_the_pre_grasp(tmp_path):
     """A push that drives the block into an open finger during the descent.
 
-    The wrist guard stops the descent (``descent_contact``); the hand backs straight up to the
-    pre-grasp, the cameras see the block moved and the descent starts anew on it: no attempt
-    fails. The correction comes after the rise, 0.84 s after the block was 1 cm off (within
-    the seed's 1 s, not the issue's 100 ms): before the rise it came within 100 ms, by moving
-    the hand sideways at the fingers' height, which in clutter dragged a finger over a glass
-    cylinder (`cluttered` seed 1042).
+    The wrist guard stops the descent (``descent_contact``); the hand backs straight up until
+    its fingertips clear the tops nearby, the cameras see the block moved and the descent
+    starts anew on it: no attempt fails. The correction comes after that rise, within 0.5 s
+    (not the issue's 100 ms): without a rise it came within 100 ms, by moving the
+    hand sideways at the fingers' height, which in clutter dragged a finger over a glass
+    cylinder (`cluttered` seed 1042); with the rise to the pre-grasp (session 17) 0.84 s.
     """
     result, events = _pushed_block(PUSH_INTO_FINGER, tmp_path)
     contact = [e for e in events if e["event"] == "descent_contact"]
     assert contact, "the push did not drive the block into a finger: move PUSH_INTO_FINGER"
     moved = [e for e in events if e["event"] == "target_moved" and e["t"] >= contact[0]["t"]]
-    assert moved and moved[0]["reaction_latency_graded"] < 1.0, moved[:1]
+    assert moved and moved[0]["reaction_latency_graded"] < 0.5, moved[:1]  # 0.39 s
     assert not [e for e in events if e["event"] == "grasp_failed"]
     end = next(e for e in events if e["event"] == "episode_end")
     assert end["delivered"] == 1, end
