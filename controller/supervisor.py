@@ -2263,8 +2263,9 @@ class Supervisor:
         the rise may end that much short of it), never higher than the pre-grasp; the hand
         turns back to the grasp's orientation on the way. From there a move to any pre-grasp
         (as high or higher) passes over them.
+
         Rising all the way to the pre-grasp first (session 17) made the answer to an object
-        pushed into a finger 1.2–2.0 s late in `moving` (0.2–0.3 s before that rise).
+        pushed into a finger 1.2–2.0 s late in `moving` (0.2–0.3 s without a rise).
         """
         io = self._io
         assert io is not None
