@@ -3,7 +3,8 @@
 Run: ``.venv/bin/python benchmarks/faults.py [--scenario default] [--episodes 50]
 [--faults camera_drop_single,...] [--perception vision|oracle] [--out runs/bench_faults]
 [--resume]``. Prints JSON then a table. ``--perception oracle`` replaces the cameras'
-perception by the ground truth of ``tests/oracle.py`` (a controller-only run, ~5× faster).
+perception by the ground truth of ``tests/oracle.py`` (a controller-only run; in session 18
+about 1.5× faster than with the cameras here, the control loop being most of an episode).
 ``--resume`` continues each fault's run in ``--out`` where it stopped (``adaptarm run
 --resume``: no episode repeated or lost), so the suite — 32 faults × 50 `default` episodes,
 about a day of one core — can be run in parts, killed and resumed.
