@@ -101,16 +101,19 @@ def kept_episodes(folders: list[Path]) -> tuple[list[tuple[Path, dict[str, Any]]
     return [by_seed[k] for k in sorted(by_seed)], sorted(replaced)
 
 
-def merged(folders: list[Path]) -> dict[str, Any]:
+def merged(
+    folders: list[Path],
+    kept: tuple[list[tuple[Path, dict[str, Any]]], list[int]] | None = None,
+) -> dict[str, Any]:
     """The metrics of several runs of one scenario, added up from their ``episodes.jsonl``.
 
     The same sums as the run's own metrics: success = (delivered + correct reports) / objects,
     real-time factor = simulated / wall time over all episodes. A seed in more than one
-    folder counts once, from the last of them (:func:`kept_episodes`); ``replaced_seeds``
-    lists those.
+    folder counts once, from the last of them (:func:`kept_episodes`, or ``kept``, its result
+    for ``folders`` when the caller has it already); ``replaced_seeds`` lists those.
     """
-    kept, replaced = kept_episodes(folders)
-    lines = [line for _, line in kept]
+    pairs, replaced = kept if kept is not None else kept_episodes(folders)
+    lines = [line for _, line in pairs]
     records = [line["record"] for line in lines]
     objects = sum(r["objects"] for r in records)
     sim = sum(r["sim_time"] for r in records)
@@ -178,11 +181,9 @@ def main(argv: list[str] | None = None) -> dict[str, Any]:
         kept: set[tuple[Path, int]] | None = None
         if merge is not None:
             folders = [folder / Path(name).stem for folder in merge]
-            m = merged(folders)
-            kept = {
-                (folder, int(line["record"]["episode"]))
-                for folder, line in kept_episodes(folders)[0]
-            }
+            episodes = kept_episodes(folders)  # read once, for the sums and the latencies
+            m = merged(folders, episodes)
+            kept = {(folder, int(line["record"]["episode"])) for folder, line in episodes[0]}
         else:
             seed = SEED_BASE + args.first
             folders = [Path(args.out) / Path(name).stem]  # a built-in name, or a file
