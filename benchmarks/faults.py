@@ -61,7 +61,9 @@ SUITE: dict[str, tuple[dict[str, Any], str]] = {
     "joint_unresponsive": ({"kind": "joint_unresponsive", "joint": 3, "start": 3.0}, STOP),
     "mpc_failure": ({"kind": "mpc_failure", "start": 2.0, "duration": 10.0}, STOP),
     "mpc_failure_short": ({"kind": "mpc_failure", "start": 2.0, "duration": 0.6}, RECOVER),
-    "mpc_timeout_short": ({"kind": "mpc_timeout", "start": 2.0, "duration": 0.02}, RECOVER),
+    # 5 % of the solves miss their deadline, all episode: a time-out only exists while the MPC
+    # runs, which a fixed window may miss (20 ms at 2 s hit no solve in 27 of 37 episodes).
+    "mpc_timeout_sporadic": ({"kind": "mpc_timeout", "probability": 0.05}, RECOVER),
     "ik_failure": ({"kind": "ik_failure"}, STOP),
     "command_nan_short": ({"kind": "command_nan", "start": 3.0, "duration": 0.005}, RECOVER),
     "command_nan_long": ({"kind": "command_nan", "start": 3.0, "duration": 1.0}, STOP),

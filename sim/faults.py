@@ -94,7 +94,7 @@ FAULT_KINDS: dict[str, dict[str, _Param]] = {
     "actuator_degraded": {_MAG: _Param(0.0, 1.5, 0.7, "× gain"), _J: _Param(-1, 6, -1, "")},
     "joint_unresponsive": {_J: _Param(0, 6, 3, "")},
     "mpc_failure": {},
-    "mpc_timeout": {},
+    "mpc_timeout": {_P: _PROB},
     "ik_failure": {},
     "command_nan": {},
     "command_huge": {_MAG: _Param(1e3, 1e12, 1e6, "N m")},
@@ -118,7 +118,8 @@ class FaultSpec:
         duration: How long it lasts [s], in (0, 3600] (the default: all episode).
         magnitude: The kind's size (noise std, bias, scale, force; see :data:`FAULT_KINDS`
             for the unit and range), or None for its default.
-        probability: Chance per reading or frame, in [0, 1] (dropouts), or None.
+        probability: Chance per reading, frame or MPC solve, in [0, 1] (dropouts,
+            ``mpc_timeout``), or None.
         ticks: Delay in physics steps, in [1, 100] (delays), or None.
         joint: Arm joint index 0…6 (``-1``: all, actuator faults), or None.
         camera: ``"overhead"`` or ``"wrist"`` (camera faults; None: both).
@@ -200,7 +201,7 @@ class _State:
 
     spec: FaultSpec
     on: bool = False
-    hits: int = 0  # readings, frames or commands it changed
+    hits: int = 0  # readings, frames, solves or commands it changed (model faults: 1)
     saved: Any = None  # what it replaced (restored at the end)
 
 
@@ -285,9 +286,11 @@ class FaultInjector:
         """Make the controller's MPC and IK fail while their faults are in force.
 
         The MPC's QP call (``arm.mpc._solve_qp``) reports failure (``mpc_failure``) or a
-        missed deadline (``mpc_timeout``: the answer came too late to be used); the MPC then
-        falls back as it does for a real failure (last plan, then hold). ``ik.solve`` raises
-        :class:`~adaptarm.errors.NoSolutionFound` while ``ik_failure`` is in force.
+        missed deadline (``mpc_timeout``: the answer came too late to be used; with a
+        ``probability`` below 1, each solve while it is in force misses with that chance); the
+        MPC then falls back as it does for a real failure (last plan, then hold).
+        ``ik.solve`` raises :class:`~adaptarm.errors.NoSolutionFound` while ``ik_failure`` is
+        in force.
 
         Args:
             arm: The :class:`~adaptarm.controller.arm.ArmController`.
@@ -307,9 +310,16 @@ class FaultInjector:
                     ("mpc_timeout", "timeout"),
                 ):
                     st = self.active(kind)
-                    if st is not None:
-                        st.hits += 1
-                        return w, {**stats, "success": False, "return_status": status}
+                    if st is None:
+                        continue
+                    if kind == "mpc_timeout":
+                        # each solve in force misses its deadline with the fault's probability
+                        # (no draw at the default 1.0: the noise stream stays as it was)
+                        p = st.spec.param(_P)
+                        if p < 1.0 and self.rng.random() >= p:
+                            continue
+                    st.hits += 1
+                    return w, {**stats, "success": False, "return_status": status}
                 return w, stats
 
             mpc._solve_qp = failing_qp
@@ -385,10 +395,12 @@ class SensorFaults:
             m.body_mass[bodies] *= spec.param(_MAG)
             m.body_inertia[bodies] *= spec.param(_MAG)
             mujoco.mj_setConst(m, mujoco.MjData(m))  # the solver's derived masses (scratch data)
+            st.hits += 1
         elif spec.kind == "actuator_degraded":
             acts = _joints(w._arm_act, spec)
             st.saved = (acts, m.actuator_gear[acts, 0].copy())
             m.actuator_gear[acts, 0] *= spec.param(_MAG)
+            st.hits += 1
         elif spec.kind == "joint_unresponsive":
             j = int(spec.param(_J))
             dof, act = int(w._arm_dof[j]), int(w._arm_act[j])
@@ -396,6 +408,7 @@ class SensorFaults:
             # The drive ignores its commands and its brake holds the joint.
             m.dof_damping[dof] = 1e4
             m.actuator_gear[act, 0] = 0.0
+            st.hits += 1
         elif spec.kind == "object_slip":
             geoms = list(w.index.object_geoms)
             st.saved = (geoms, m.geom_friction[geoms].copy())

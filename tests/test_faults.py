@@ -45,6 +45,8 @@ FAST = [
     ("actuator_degraded", ("W_ACTUATOR_GAIN",)),
     ("ik_failure", ("W_IK_FAILED",)),
     ("mpc_failure_short", ("W_MPC_HOLD",)),
+    # sporadic missed deadlines: the last good plan each time, never a hold
+    ("mpc_timeout_sporadic", None),
     # the rangefinder watches the blind end of every grasp: lost, it must never stop one
     ("proximity_dropout", ("W_PROXIMITY_NONFINITE",)),
 ]
@@ -99,6 +101,9 @@ def test_fault_outcome(episode, name, codes):
     injected = [e for e in events if e["event"] == "fault_injected"]
     assert [e["code"] for e in injected] == ["F_" + table["kind"].upper()]
     assert metrics["faults_by_kind"] == {table["kind"]: 1}
+    # the fault was exercised: it changed readings, frames, solves, commands or the model
+    cleared = [e for e in events if e["event"] == "fault_cleared"]
+    assert cleared and all(e["hits"] > 0 for e in cleared), cleared
     if codes is not None:
         found = {e["code"] for e in events if e["event"] == "fault_detected"}
         assert found & set(codes), (found, codes)
@@ -235,6 +240,19 @@ def test_mpc_hold_pauses_the_move_and_recovers(episode):
     outcome, events, _ = episode("mpc_failure_short")
     assert outcome["success"] == 1.0 and outcome["safe_stops"] == 0, outcome
     assert any(e["event"] == "recovered" and e.get("code") == "W_MPC_HOLD" for e in events)
+
+
+def test_sporadic_mpc_timeouts_shift_the_plan_without_a_hold(episode):
+    """5 % of the solves missing their deadline: each uses the last good plan, none holds.
+
+    Dozens of solves of the episode time out (the fault counts them), none five in a row (the
+    MPC's ``max_failures``), so the arm never holds and the object is delivered.
+    """
+    outcome, events, _ = episode("mpc_timeout_sporadic")
+    assert outcome["success"] == 1.0 and outcome["safe_stops"] == 0, outcome
+    (cleared,) = [e for e in events if e["event"] == "fault_cleared"]
+    assert cleared["hits"] >= 10, cleared
+    assert not any(e.get("code") == "W_MPC_HOLD" for e in events)
 
 
 def test_gain_estimator_converges_and_compensates():
