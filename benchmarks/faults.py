@@ -2,7 +2,8 @@
 
 Run: ``.venv/bin/python benchmarks/faults.py [--scenario default] [--episodes 50]
 [--faults camera_drop_single,...] [--perception vision|oracle] [--out runs/bench_faults]
-[--resume]``. Prints JSON then a table. ``--perception oracle`` replaces the cameras'
+[--resume]``. Prints JSON then a table (``hit``: the episodes in which the fault changed
+something). ``--perception oracle`` replaces the cameras'
 perception by the ground truth of ``tests/oracle.py`` (a controller-only run; in session 18
 about 1.5× faster than with the cameras here, the control loop being most of an episode).
 ``--resume`` continues each fault's run in ``--out`` where it stopped (``adaptarm run
@@ -85,6 +86,30 @@ def _oracle() -> Any:
     return OraclePerception
 
 
+def exercised(events: Path) -> int:
+    """Episodes of a run in which its fault changed something (``hits`` of ``fault_cleared``).
+
+    A fault in force while nothing it acts on happens (an MPC time-out while the MPC is idle)
+    tests nothing; the table shows how many episodes it reached. Runs played before
+    ``cbe331e`` count no hits for the model faults (``payload_heavy``, ``actuator_degraded``,
+    ``joint_unresponsive``).
+    """
+    if not events.is_file():
+        return 0
+    hit = set()
+    with events.open(encoding="utf-8") as handle:
+        for line in handle:
+            if '"fault_cleared"' not in line:  # the dropouts log ~16 000 events an episode
+                continue
+            try:
+                event = json.loads(line)
+            except json.JSONDecodeError:  # a torn last line
+                continue
+            if event.get("hits", 0) > 0:
+                hit.add(event["episode"])
+    return len(hit)
+
+
 def evaluate(result: Any, expectation: str) -> dict[str, Any]:
     """The outcome of one fault's episodes against its expectation."""
     eps = result.episodes_detail
@@ -161,6 +186,7 @@ def main(argv: list[str] | None = None) -> dict[str, Any]:
                 resume=args.resume and (out / "config.toml").is_file(),
             )
             results[name] = {"fault": table, **evaluate(result, expectation)}
+            results[name]["exercised"] = exercised(out / "events.jsonl")
         except Exception as err:  # an escaped exception is the crash this suite looks for
             results[name] = {
                 "fault": table,
@@ -178,7 +204,7 @@ def main(argv: list[str] | None = None) -> dict[str, Any]:
     }
     print(json.dumps(report, indent=2, default=str))
     header = f"{'fault':22s} {'expect':8s} {'success':>7s} {'stops':>5s} {'crash':>5s} "
-    header += f"{'viol':>4s} {'crush':>5s}  detections → pass"
+    header += f"{'viol':>4s} {'crush':>5s} {'hit':>5s}  detections → pass"
     print(header)
     for name, r in results.items():
         if "unhandled" in r:
@@ -187,7 +213,8 @@ def main(argv: list[str] | None = None) -> dict[str, Any]:
         detections = ",".join(f"{k}×{v}" for k, v in r["detections"].items()) or "-"
         print(
             f"{name:22s} {r['expectation']:8s} {r['success']:7.2f} {r['safe_stops']:5d} "
-            f"{r['crashes']:5d} {r['safety_violations']:4d} {r['damaged']:5d}  "
+            f"{r['crashes']:5d} {r['safety_violations']:4d} {r['damaged']:5d} "
+            f"{r['exercised']:2d}/{r['episodes']:<2d}  "
             f"{detections} → {'PASS' if r['passed'] else 'FAIL'}"
         )
     return report

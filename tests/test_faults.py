@@ -21,7 +21,7 @@ import pytest
 from oracle import OraclePerception
 
 from adaptarm.api import run
-from adaptarm.benchmarks.faults import SUITE, evaluate, with_fault
+from adaptarm.benchmarks.faults import SUITE, evaluate, exercised, with_fault
 from adaptarm.controller.adaptation import ActuatorGainEstimator, GainAdaptationConfig
 from adaptarm.controller.arm import ArmController
 from adaptarm.controller.supervisor import SupervisorConfig
@@ -112,6 +112,25 @@ def test_fault_outcome(episode, name, codes):
         stops = [e for e in events if e["event"] == "safe_stop"]
         assert len(stops) == metrics["safe_stops"] == 1
         assert stops[0]["code"].startswith("W_")
+
+
+def test_exercised_counts_the_episodes_a_fault_changed_something_in(tmp_path):
+    """The suite's ``hit`` column: episodes with a ``fault_cleared`` of hits > 0.
+
+    Torn lines and other events are ignored; a missing events file reads 0.
+    """
+    lines = [
+        {"t": 2.0, "episode": 0, "event": "fault_cleared", "code": "F_X", "hits": 0},
+        {"t": 2.0, "episode": 1, "event": "fault_cleared", "code": "F_X", "hits": 2},
+        {"t": 3.0, "episode": 1, "event": "fault_cleared", "code": "F_X", "hits": 1},
+        {"t": 1.0, "episode": 2, "event": "fault_detected", "code": "W_X", "hits": 5},
+        {"t": 2.0, "episode": 3, "event": "fault_cleared", "code": "F_X", "hits": 7},
+    ]
+    path = tmp_path / "events.jsonl"
+    text = "".join(json.dumps(e) + "\n" for e in lines)
+    path.write_text(text + '{"t": 4.0, "episode": 4, "event": "fault_cleared", "hi')
+    assert exercised(path) == 2
+    assert exercised(tmp_path / "missing.jsonl") == 0
 
 
 def test_divergence_stop_is_logged_at_the_time_it_happened(episode):
