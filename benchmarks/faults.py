@@ -27,6 +27,7 @@ from typing import Any
 
 from adaptarm.api import run
 from adaptarm.benchmarks._timing import machine
+from adaptarm.runlog import read_events
 from adaptarm.sim.faults import FaultSpec
 from adaptarm.sim.scenario import Scenario, load_scenario
 
@@ -96,18 +97,13 @@ def exercised(events: Path) -> int:
     """
     if not events.is_file():
         return 0
-    hit = set()
-    with events.open(encoding="utf-8") as handle:
-        for line in handle:
-            if '"fault_cleared"' not in line:  # the dropouts log ~16 000 events an episode
-                continue
-            try:
-                event = json.loads(line)
-            except json.JSONDecodeError:  # a torn last line
-                continue
-            if event.get("hits", 0) > 0:
-                hit.add(event["episode"])
-    return len(hit)
+    return len(
+        {
+            e["episode"]
+            for e in read_events(events)
+            if e["event"] == "fault_cleared" and e.get("hits", 0) > 0
+        }
+    )
 
 
 def evaluate(result: Any, expectation: str) -> dict[str, Any]:
