@@ -27,6 +27,7 @@ from typing import Any
 
 from adaptarm.api import run
 from adaptarm.benchmarks._timing import machine
+from adaptarm.errors import ConfigError
 from adaptarm.runlog import read_events
 from adaptarm.sim.faults import FaultSpec
 from adaptarm.sim.scenario import Scenario, load_scenario
@@ -162,7 +163,10 @@ def main(argv: list[str] | None = None) -> dict[str, Any]:
         "--resume", action="store_true", help="continue each fault's run where it stopped"
     )
     args = parser.parse_args(argv)
-    base = load_scenario(args.scenario)
+    try:
+        base = load_scenario(args.scenario)
+    except ConfigError as err:
+        parser.error(str(err))  # one line and exit 2, as the CLI does
     factory = _oracle() if args.perception == "oracle" else None
     names = [n for n in args.faults.split(",") if n]
     unknown = [n for n in names if n not in SUITE]

@@ -15,6 +15,7 @@ from typing import Any
 import numpy as np
 
 from adaptarm.benchmarks._timing import machine, pin_one_core, print_report, time_calls
+from adaptarm.errors import ConfigError
 from adaptarm.models import constants as C
 from adaptarm.sim.scenario import load_scenario
 from adaptarm.sim.world import World
@@ -45,7 +46,11 @@ def main(argv: list[str] | None = None) -> dict[str, Any]:
     args = parser.parse_args(argv)
     pin_one_core()
 
-    world = World(load_scenario(args.scenario), seed=0)
+    try:
+        scenario = load_scenario(args.scenario)
+    except ConfigError as err:
+        parser.error(str(err))  # one line and exit 2, as the CLI does
+    world = World(scenario, seed=0)
     tau_hold = world.data.qfrc_bias[:7].copy()
 
     # Imported here, after adaptarm has chosen the headless OpenGL backend for mujoco.

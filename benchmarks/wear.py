@@ -31,6 +31,7 @@ from typing import Any
 
 from adaptarm.api import run
 from adaptarm.benchmarks._timing import machine, print_report
+from adaptarm.errors import ConfigError
 from adaptarm.sim.scenario import load_scenario
 
 #: Seeds from here on are not used by any test.
@@ -83,7 +84,10 @@ def main(argv: list[str] | None = None) -> dict[str, Any]:
     parser.add_argument("--methods", default="adaptive,gains-only,fixed")
     parser.add_argument("--out", default="runs/bench_wear")
     args = parser.parse_args(argv)
-    scenario = load_scenario(args.scenario)
+    try:
+        scenario = load_scenario(args.scenario)
+    except ConfigError as err:
+        parser.error(str(err))  # one line and exit 2, as the CLI does
     onset = scenario.disturbances.wear_onset_episode
     methods = args.methods.split(",")
     unknown = [m for m in methods if m not in METHODS]

@@ -56,7 +56,9 @@ control-loop deadline     an MPC solve longer than the tick    counted (``deadli
 A safe stop (:class:`~adaptarm.errors.SafeStop`, then :meth:`Watchdog.safe_hold`) holds the arm
 at its measured position with zero velocity and leaves the hand as it is: a held object is
 never let go over the floor. Every detection is an event ``fault_detected`` with its code (once
-per onset), every return to health ``recovered``, every safe stop ``safe_stop``.
+per onset: a fault that flickers is one onset), every return to health ``recovered`` (once the
+stream has stayed healthy for 0.1 s, counting the onsets folded into it as ``repeats``), every
+safe stop ``safe_stop``.
 """
 
 from __future__ import annotations
@@ -165,7 +167,8 @@ class WatchdogConfig:
             as_int(getattr(self, name), field=name, lo=0)
 
 
-#: A stream that fails again within this time [s] of recovering is the same fault still.
+#: A stream that fails again within this time [s] of recovering is the same fault still; a
+#: recovery is reported once the stream has stayed healthy this long (or at the episode's end).
 _DEBOUNCE = 0.1
 
 
@@ -183,8 +186,9 @@ class _Stream:
     last_value: Any = None
     last_q: Any = None
     same: int = 0
-    last_time: float = -math.inf  # [s] of the last recovery
+    pending: float | None = None  # [s] of a recovery not yet reported (the debounce)
     last_code: str | None = None  # what it recovered from
+    repeats: int = 0  # onsets of the same fault folded into the reported one
 
 
 @dataclass
@@ -271,26 +275,56 @@ class Watchdog:
             )
 
     def _flag(self, stream: str, code: str | None, **detail: Any) -> None:
-        """Set a stream's health; an onset or a recovery is an event."""
+        """Set a stream's health; an onset or a recovery is an event.
+
+        A fault that flickers (a dropout: bad, good, bad again within ``_DEBOUNCE``) is one
+        onset and, once the stream stays healthy for ``_DEBOUNCE``, one recovery that counts the
+        repeats; before this, each good reading between two bad ones logged a recovery of an
+        onset never reported (a 50 % F/T dropout: 16 000 ``recovered`` lines an episode, for one
+        ``fault_detected``).
+        """
         st = self._streams.get(stream)  # not setdefault: a _Stream per call, 7 calls a step
         if st is None:
             st = self._streams[stream] = _Stream()
         if code == st.code:
+            if code is None and st.pending is not None and self.clock() - st.pending >= _DEBOUNCE:
+                self._report_recovery(stream, st)
             return
         now = self.clock()
-        if code is not None and now - st.last_time < _DEBOUNCE and st.last_code == code:
-            st.code = code  # the same fault flickering (a dropout): one onset, not many
+        if code is None:  # healthy again: reported when it has stayed so for _DEBOUNCE
+            st.pending, st.last_code, st.code = now, st.code, None
             return
-        if code is None:
-            st.last_time, st.last_code = now, st.code
-        if code is not None:
-            st.detections += 1
-            self.counters.detections[code] = self.counters.detections.get(code, 0) + 1
-            self._emit("fault_detected", code=code, stream=stream, **detail)
-        else:
-            self.counters.recoveries += 1
-            self._emit("recovered", code=st.code, stream=stream)
+        if st.pending is not None:
+            if st.last_code == code and now - st.pending < _DEBOUNCE:
+                st.pending, st.code = None, code  # the same fault still: no new onset
+                st.repeats += 1
+                return
+            self._report_recovery(stream, st)  # the stream was healthy between the two
+        st.detections += 1
+        self.counters.detections[code] = self.counters.detections.get(code, 0) + 1
+        self._emit("fault_detected", code=code, stream=stream, **detail)
         st.code = code
+
+    def _report_recovery(self, stream: str, st: _Stream) -> None:
+        assert st.pending is not None
+        self.counters.recoveries += 1
+        extra = {"repeats": st.repeats} if st.repeats else {}
+        self._emit(
+            "recovered", code=st.last_code, stream=stream, since=round(st.pending, 4), **extra
+        )
+        st.pending, st.repeats = None, 0
+
+    def finish(self) -> None:
+        """End an episode: report the recoveries whose debounce ran out unseen.
+
+        A stream flagged seldom (IK, a camera) may have been healthy for longer than the
+        debounce without another check; one healthy for less (a dropout still flickering at the
+        end) has not recovered.
+        """
+        now = self.clock()
+        for stream, st in self._streams.items():
+            if st.pending is not None and now - st.pending >= _DEBOUNCE:
+                self._report_recovery(stream, st)
 
     def _stop(self, code: str, message: str) -> SafeStop:
         return SafeStop(code, message, time=self.clock())

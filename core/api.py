@@ -617,6 +617,7 @@ class Session:
         finally:
             io.close()
             self._io = None
+            self.watchdog.finish()
             if self.injector is not None:
                 self.robot.finish()
             if self.learn_online:

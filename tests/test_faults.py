@@ -384,9 +384,12 @@ def test_guarded_ik_retries_then_stops():
                 raise NoSolutionFound(f"no solution ({status})", status=status)
             return "solution"
 
-    wd = Watchdog(np.full(7, 87.0))
+    clock = {"t": 0.0}
+    wd = Watchdog(np.full(7, 87.0), clock=lambda: clock["t"])
     assert GuardedIk(FlakyIk(["qp failed"]), wd).solve(np.eye(4), "q0") == "solution"
     assert calls == ["q0", None]  # the retry starts from the solver's own seeds
+    clock["t"] = 1.0
+    wd.finish()  # the episode ends with no IK call since: the recovery is reported then
     assert wd.counters.detections == {"W_IK_FAILED": 1} and wd.counters.recoveries == 1
     with pytest.raises(NoSolutionFound, match="unreachable"):
         GuardedIk(FlakyIk(["unreachable"]), wd).solve(np.eye(4))
@@ -395,6 +398,41 @@ def test_guarded_ik_retries_then_stops():
     with pytest.raises(SafeStop, match="failed on 3 tries") as stop:
         GuardedIk(FlakyIk(["injected"] * 3), wd).solve(np.eye(4))
     assert stop.value.code == "W_IK_FAILED"
+
+
+def test_a_flickering_dropout_is_one_onset_and_one_recovery():
+    """A wrist F/T that drops out on every other reading for 0.5 s is one fault, not hundreds.
+
+    One ``fault_detected``; one ``recovered``, reported once the stream has been healthy for
+    the debounce (0.1 s), stamped with when it became healthy and counting the onsets folded
+    into it; a dropout after a longer healthy spell is a new onset, and one still
+    flickering when the episode ends has not recovered.
+    """
+    world = World(load_scenario(TINY), seed=0)
+    base = world.sensors()
+    clock = {"t": 0.0}
+    events: list[dict] = []
+    wd = Watchdog(world.limits.tau_max, on_event=events.append, clock=lambda: clock["t"])
+
+    def read(k: int, dropped: bool) -> None:
+        clock["t"] = 0.001 * k
+        force = np.full(3, np.nan) if dropped else base.wrist_force
+        wd.check_sensors(dataclasses.replace(base, time=clock["t"], wrist_force=force))
+
+    for k in range(500):
+        read(k, dropped=k % 2 == 0)
+    for k in range(500, 650):
+        read(k, dropped=False)
+    ft = [e for e in events if e.get("stream") == "ft"]
+    assert [e["event"] for e in ft] == ["fault_detected", "recovered"]
+    assert ft[0]["code"] == ft[1]["code"] == "W_FT_NONFINITE"
+    assert ft[1]["since"] == pytest.approx(0.499) and 0.599 <= ft[1]["t"] <= 0.601
+    assert ft[1]["repeats"] == 249
+    read(700, dropped=True)  # healthy for 0.1 s since: a new onset
+    read(701, dropped=False)
+    assert wd.counters.detections["W_FT_NONFINITE"] == 2 and wd.counters.recoveries == 1
+    wd.finish()  # healthy for 0 s at the end: still flickering, not recovered
+    assert wd.counters.recoveries == 1
 
 
 def test_fingertips_reading_nothing_while_squeezing_are_distrusted():
