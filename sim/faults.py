@@ -93,7 +93,7 @@ FAULT_KINDS: dict[str, dict[str, _Param]] = {
     "payload_heavy": {_MAG: _Param(1.0, 100.0, 2.0, "× mass")},
     "actuator_degraded": {_MAG: _Param(0.0, 1.5, 0.7, "× gain"), _J: _Param(-1, 6, -1, "")},
     "joint_unresponsive": {_J: _Param(0, 6, 3, "")},
-    "mpc_failure": {},
+    "mpc_failure": {_P: _PROB},
     "mpc_timeout": {_P: _PROB},
     "ik_failure": {},
     "command_nan": {},
@@ -119,7 +119,7 @@ class FaultSpec:
         magnitude: The kind's size (noise std, bias, scale, force; see :data:`FAULT_KINDS`
             for the unit and range), or None for its default.
         probability: Chance per reading, frame or MPC solve, in [0, 1] (dropouts,
-            ``mpc_timeout``), or None.
+            ``mpc_failure``, ``mpc_timeout``), or None.
         ticks: Delay in physics steps, in [1, 100] (delays), or None.
         joint: Arm joint index 0…6 (``-1``: all, actuator faults), or None.
         camera: ``"overhead"`` or ``"wrist"`` (camera faults; None: both).
@@ -286,9 +286,9 @@ class FaultInjector:
         """Make the controller's MPC and IK fail while their faults are in force.
 
         The MPC's QP call (``arm.mpc._solve_qp``) reports failure (``mpc_failure``) or a
-        missed deadline (``mpc_timeout``: the answer came too late to be used; with a
-        ``probability`` below 1, each solve while it is in force misses with that chance); the
-        MPC then falls back as it does for a real failure (last plan, then hold).
+        missed deadline (``mpc_timeout``: the answer came too late to be used); with a
+        ``probability`` below 1, each solve while the fault is in force fails with that chance.
+        The MPC then falls back as it does for a real failure (last plan, then hold).
         ``ik.solve`` raises :class:`~adaptarm.errors.NoSolutionFound` while ``ik_failure`` is
         in force.
 
@@ -312,12 +312,11 @@ class FaultInjector:
                     st = self.active(kind)
                     if st is None:
                         continue
-                    if kind == "mpc_timeout":
-                        # each solve in force misses its deadline with the fault's probability
-                        # (no draw at the default 1.0: the noise stream stays as it was)
-                        p = st.spec.param(_P)
-                        if p < 1.0 and self.rng.random() >= p:
-                            continue
+                    # each solve in force fails with the fault's probability (no draw at the
+                    # default 1.0: the noise stream stays as it was)
+                    p = st.spec.param(_P)
+                    if p < 1.0 and self.rng.random() >= p:
+                        continue
                     st.hits += 1
                     return w, {**stats, "success": False, "return_status": status}
                 return w, stats

@@ -400,6 +400,38 @@ def test_guarded_ik_retries_then_stops():
     assert stop.value.code == "W_IK_FAILED"
 
 
+@pytest.mark.parametrize(
+    ("kind", "status"), [("mpc_failure", "injected_failure"), ("mpc_timeout", "timeout")]
+)
+@pytest.mark.parametrize("probability", [None, 0.0, 0.25])
+def test_mpc_faults_fail_each_solve_with_their_probability(kind, status, probability):
+    """Each MPC solve while the fault is in force fails with its probability (default: all).
+
+    Outside the fault's window every solve is the solver's own; the fault counts the solves it
+    failed (``hits``).
+    """
+    spec = FaultSpec(kind=kind, start=1.0, duration=1.0, probability=probability)
+    injector = FaultInjector((spec,))
+    injector.reset(0, seed=7)
+    clock = {"t": 0.0}
+    mpc = SimpleNamespace(_solve_qp=lambda: (np.zeros(3), {"success": True, "return_status": "ok"}))
+    injector.install_controller_faults(
+        SimpleNamespace(mpc=mpc), SimpleNamespace(), lambda: clock["t"]
+    )
+    failed = {"before": 0, "during": 0, "after": 0}
+    for k in range(3000):
+        clock["t"] = 0.001 * k
+        injector.update(clock["t"], lambda st: None, lambda st: None)
+        _, stats = mpc._solve_qp()
+        if not stats["success"]:
+            assert stats["return_status"] == status
+            failed["before" if k < 1000 else "during" if k < 2000 else "after"] += 1
+    assert failed["before"] == failed["after"] == 0
+    p = 1.0 if probability is None else probability
+    assert abs(failed["during"] - 1000 * p) <= 4 * math.sqrt(1000 * p * (1 - p)) + 1e-9
+    assert injector._states[0].hits == failed["during"]
+
+
 def test_a_flickering_dropout_is_one_onset_and_one_recovery():
     """A wrist F/T that drops out on every other reading for 0.5 s is one fault, not hundreds.
 
