@@ -2,13 +2,20 @@
 
 Run: ``.venv/bin/python benchmarks/faults.py [--scenario default] [--episodes 50]
 [--faults camera_drop_single,...] [--perception vision|oracle] [--out runs/bench_faults]
-[--resume]``. Prints JSON then a table (``hit``: the episodes in which the fault changed
-something). ``--perception oracle`` replaces the cameras'
-perception by the ground truth of ``tests/oracle.py`` (a controller-only run; in session 18
-about 1.5× faster than with the cameras here, the control loop being most of an episode).
+[--resume] [--report DIR ...]``. Prints JSON then a table (``hit``: the episodes in which
+the fault changed something). ``--perception oracle`` replaces the cameras' perception by
+the ground truth of ``tests/oracle.py`` (a controller-only run; in session 18 about 1.5×
+faster than with the cameras here, the control loop being most of an episode).
 ``--resume`` continues each fault's run in ``--out`` where it stopped (``adaptarm run
 --resume``: no episode repeated or lost), so the suite — 32 faults × 50 `default` episodes,
 about a day of one core — can be run in parts, killed and resumed.
+
+``--report DIR [DIR ...]`` plays nothing: it reads each fault's run from the last ``DIR`` that
+holds one (``DIR/FAULT/metrics.json``, as ``--out`` or ``benchmarks/archive.py`` leave it) and
+prints the same JSON and table, with the fault each run was made with; a run whose fault is
+not the suite's is shown and fails. Runs made by other versions read too (``--resume``
+refuses them: their configuration differs), so the archived rows of several sessions make
+one table: ``benchmarks/faults.py --report benchmarks/results/*-faults-vision``.
 
 Targets (issue #7): under every fault no crash (an exception that is not a safe stop), no
 safety violation and no crushed object; ``recover`` faults (sensor noise, single dropped
@@ -22,10 +29,11 @@ import argparse
 import dataclasses
 import json
 import sys
+import tomllib
 from pathlib import Path
 from typing import Any
 
-from adaptarm.api import run
+from adaptarm.api import RunResult, run
 from adaptarm.benchmarks._timing import machine
 from adaptarm.errors import ConfigError
 from adaptarm.runlog import read_events
@@ -88,13 +96,14 @@ def _oracle() -> Any:
     return OraclePerception
 
 
-def exercised(events: Path) -> int:
+def exercised(events: Path, episodes: set[int] | None = None) -> int:
     """Episodes of a run in which its fault changed something (``hits`` of ``fault_cleared``).
 
     A fault in force while nothing it acts on happens (an MPC time-out while the MPC is idle)
     tests nothing; the table shows how many episodes it reached. Runs played before
     ``cbe331e`` count no hits for the model faults (``payload_heavy``, ``actuator_degraded``,
-    ``joint_unresponsive``).
+    ``joint_unresponsive``). With ``episodes``, only those count (a run archived while it
+    played keeps the events of its unfinished episode).
     """
     if not events.is_file():
         return 0
@@ -102,9 +111,50 @@ def exercised(events: Path) -> int:
         {
             e["episode"]
             for e in read_events(events)
-            if e["event"] == "fault_cleared" and e.get("hits", 0) > 0
+            if e["event"] == "fault_cleared"
+            and e.get("hits", 0) > 0
+            and (episodes is None or e["episode"] in episodes)
         }
     )
+
+
+def _stored_fault(run: Path) -> dict[str, Any] | None:
+    """The fault a run was made with (its ``scenario.toml``), or None if it has not one."""
+    path = run / "scenario.toml"
+    if not path.is_file():
+        return None
+    faults = tomllib.loads(path.read_text(encoding="utf-8")).get("faults", [])
+    return dict(faults[0]) if len(faults) == 1 else None
+
+
+def report(name: str, dirs: list[Path]) -> dict[str, Any] | None:
+    """The outcome of fault ``name``'s run in the last of ``dirs`` that holds one, or None.
+
+    The run's fault must be the suite's (same kind and parameters, defaults resolved); a run
+    made with another fails, with its fault shown.
+    """
+    runs = [d / name for d in dirs if (d / name / "metrics.json").is_file()]
+    if not runs:
+        return None
+    run_dir = runs[-1]
+    table, expectation = SUITE[name]
+    result = RunResult.from_dict(json.loads((run_dir / "metrics.json").read_text("utf-8")))
+    out = {"fault": table, **evaluate(result, expectation), "run": str(run_dir)}
+    events = run_dir / "events.jsonl"
+    out["exercised"] = exercised(
+        events if events.is_file() else run_dir / "events.jsonl.gz",
+        {e.episode for e in result.episodes_detail},
+    )
+    seeds = [e.seed for e in result.episodes_detail]
+    out["seeds"] = [min(seeds), max(seeds)] if seeds else []
+    lines = run_dir / "episodes.jsonl"
+    if lines.is_file():  # the commits the episodes were played on (runs since session 11)
+        out["code"] = sorted({str(e["code"]) for e in read_events(lines) if "code" in e})
+    stored = _stored_fault(run_dir)
+    if stored is None or FaultSpec(**stored) != FaultSpec(**table):
+        out["stored_fault"] = stored
+        out["passed"] = False
+    return out
 
 
 def evaluate(result: Any, expectation: str) -> dict[str, Any]:
@@ -162,16 +212,33 @@ def main(argv: list[str] | None = None) -> dict[str, Any]:
     parser.add_argument(
         "--resume", action="store_true", help="continue each fault's run where it stopped"
     )
+    parser.add_argument(
+        "--report",
+        nargs="+",
+        type=Path,
+        metavar="DIR",
+        help="play nothing: read each fault's run from the last DIR that holds one",
+    )
     args = parser.parse_args(argv)
+    names = [n for n in args.faults.split(",") if n]
+    unknown = [n for n in names if n not in SUITE]
+    if unknown:
+        parser.error(f"unknown faults {unknown}; known: {', '.join(SUITE)}")
+    if args.report is not None:
+        missing = [str(d) for d in args.report if not d.is_dir()]
+        if missing:
+            parser.error(f"--report: no such folder {', '.join(missing)}")
+        found = {n: report(n, args.report) for n in names}
+        absent = [n for n, r in found.items() if r is None]
+        return _print_report(
+            {"machine": machine(), "report": [str(d) for d in args.report], "absent": absent},
+            {n: r for n, r in found.items() if r is not None},
+        )
     try:
         base = load_scenario(args.scenario)
     except ConfigError as err:
         parser.error(str(err))  # one line and exit 2, as the CLI does
     factory = _oracle() if args.perception == "oracle" else None
-    names = [n for n in args.faults.split(",") if n]
-    unknown = [n for n in names if n not in SUITE]
-    if unknown:
-        parser.error(f"unknown faults {unknown}; known: {', '.join(SUITE)}")
     results: dict[str, Any] = {}
     for name in names:
         table, expectation = SUITE[name]
@@ -186,7 +253,9 @@ def main(argv: list[str] | None = None) -> dict[str, Any]:
                 resume=args.resume and (out / "config.toml").is_file(),
             )
             results[name] = {"fault": table, **evaluate(result, expectation)}
-            results[name]["exercised"] = exercised(out / "events.jsonl")
+            results[name]["exercised"] = exercised(
+                out / "events.jsonl", {e.episode for e in result.episodes_detail}
+            )
         except Exception as err:  # an escaped exception is the crash this suite looks for
             results[name] = {
                 "fault": table,
@@ -195,13 +264,18 @@ def main(argv: list[str] | None = None) -> dict[str, Any]:
                 "unhandled": f"{type(err).__name__}: {err}",
             }
         print(f"{name}: {json.dumps(results[name], default=str)}", file=sys.stderr, flush=True)
-    report = {
+    about = {
         "machine": machine(),
         "scenario": args.scenario,
         "perception": args.perception,
         "episodes": args.episodes,
-        "results": results,
     }
+    return _print_report(about, results)
+
+
+def _print_report(about: dict[str, Any], results: dict[str, Any]) -> dict[str, Any]:
+    """Print the report as JSON, then the table; return it."""
+    report = {**about, "results": results}
     print(json.dumps(report, indent=2, default=str))
     header = f"{'fault':22s} {'expect':8s} {'success':>7s} {'stops':>5s} {'crash':>5s} "
     header += f"{'viol':>4s} {'crush':>5s} {'hit':>5s}  detections → pass"
@@ -216,7 +290,12 @@ def main(argv: list[str] | None = None) -> dict[str, Any]:
             f"{r['crashes']:5d} {r['safety_violations']:4d} {r['damaged']:5d} "
             f"{r['exercised']:2d}/{r['episodes']:<2d}  "
             f"{detections} → {'PASS' if r['passed'] else 'FAIL'}"
+            + (f"  ({', '.join(r['code'])})" if r.get("code") else "")
         )
+        if "stored_fault" in r:
+            print(f"{'':22s} run made with {r['stored_fault']}, not the suite's {r['fault']}")
+    for name in about.get("absent", []):
+        print(f"{name:22s} no run")
     return report
 
 

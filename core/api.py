@@ -31,7 +31,7 @@ import dataclasses
 import gc
 import math
 import time
-from collections.abc import Callable
+from collections.abc import Callable, Mapping
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -195,6 +195,33 @@ class RunResult:
             "safe_stops_by_code": self.safe_stops_by_code,
             "episodes_detail": [dataclasses.asdict(e) for e in self.episodes_detail],
         }
+
+    @classmethod
+    def from_dict(cls, data: Mapping[str, Any]) -> RunResult:
+        """The result a ``metrics.json`` holds (the inverse of :meth:`to_dict`).
+
+        Keys this version does not know are ignored and missing ones keep their defaults, so
+        the metrics of runs made by older versions read too.
+        """
+        names = {f.name for f in dataclasses.fields(cls)} - {"phases", "episodes_detail", "out"}
+        result = cls(**{k: _nan_for_none(v) for k, v in data.items() if k in names})
+        for key, count in data.get("phases", {}).items():
+            result.phases[key] = PhaseCount(int(count["attempts"]), int(count["successes"]))
+        known = {f.name for f in dataclasses.fields(EpisodeRecord)}
+        result.episodes_detail = [
+            EpisodeRecord(**{k: v for k, v in e.items() if k in known})
+            for e in data.get("episodes_detail", [])
+        ]
+        return result
+
+
+def _nan_for_none(value: Any) -> Any:
+    """A metric read back from JSON, where a NaN was written as null."""
+    if value is None:
+        return math.nan
+    if isinstance(value, dict) and set(value) == {"p50", "p99"}:
+        return {k: math.nan if v is None else v for k, v in value.items()}
+    return value
 
 
 def _percentiles(values: Any, scale: float = 1.0) -> dict[str, float]:
@@ -1082,8 +1109,6 @@ def _check_video(video: Any) -> Path:
 
 
 def _supervisor_config(value: Any) -> Any:
-    from collections.abc import Mapping
-
     from adaptarm._schema import build
     from adaptarm.controller.supervisor import SupervisorConfig
 

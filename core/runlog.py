@@ -9,6 +9,7 @@ every line it finished; the kernel keeps flushed data even when the process dies
 from __future__ import annotations
 
 import functools
+import gzip
 import json
 import math
 import os
@@ -129,9 +130,13 @@ class EventLog:
 
 
 def read_events(path: str | Path) -> list[dict[str, Any]]:
-    """Read an ``events.jsonl`` file; a torn last line (the writer was killed) is skipped."""
+    """Read an ``events.jsonl`` file; a torn last line (the writer was killed) is skipped.
+
+    A path ending in ``.gz`` (an archived run: ``benchmarks/archive.py``) is read gzipped.
+    """
     events = []
-    with open(path, encoding="utf-8") as handle:
+    opener = gzip.open if str(path).endswith(".gz") else open
+    with opener(path, "rt", encoding="utf-8") as handle:
         for line in handle:
             try:
                 events.append(json.loads(line))

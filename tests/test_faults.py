@@ -11,8 +11,10 @@ marked ``expensive`` are the rest of the suite's faults (``pytest -m expensive``
 from __future__ import annotations
 
 import dataclasses
+import gzip
 import json
 import math
+import shutil
 from pathlib import Path
 from types import SimpleNamespace
 
@@ -20,14 +22,14 @@ import numpy as np
 import pytest
 from oracle import OraclePerception
 
-from adaptarm.api import run
+from adaptarm.api import RunResult, run
 from adaptarm.benchmarks.faults import SUITE, evaluate, exercised, with_fault
 from adaptarm.controller.adaptation import ActuatorGainEstimator, GainAdaptationConfig
 from adaptarm.controller.arm import ArmController
 from adaptarm.controller.supervisor import SupervisorConfig
 from adaptarm.controller.watchdog import GuardedIk, GuardedPerception, GuardedRobot, Watchdog
 from adaptarm.errors import ConfigError, NoSolutionFound, SafeStop
-from adaptarm.runlog import read_events
+from adaptarm.runlog import read_events, to_json
 from adaptarm.sim.faults import FaultInjector, FaultSpec, SensorFaults
 from adaptarm.sim.gripper import GripperCommand
 from adaptarm.sim.scenario import load_scenario
@@ -130,7 +132,12 @@ def test_exercised_counts_the_episodes_a_fault_changed_something_in(tmp_path):
     text = "".join(json.dumps(e) + "\n" for e in lines)
     path.write_text(text + '{"t": 4.0, "episode": 4, "event": "fault_cleared", "hi')
     assert exercised(path) == 2
+    assert exercised(path, episodes={0, 1, 2}) == 1  # episode 3 not recorded: unfinished
     assert exercised(tmp_path / "missing.jsonl") == 0
+    gz = tmp_path / "events.jsonl.gz"  # an archived run's events
+    with gzip.open(gz, "wt", encoding="utf-8") as handle:
+        handle.write(text)
+    assert exercised(gz) == 2
 
 
 def test_divergence_stop_is_logged_at_the_time_it_happened(episode):
@@ -707,3 +714,22 @@ def test_the_suite_resumes_where_it_stopped(tmp_path, capsys):
     records = read_events(tmp_path / "ft_noise" / "episodes.jsonl")
     assert [r["record"]["episode"] for r in records] == [0, 1]
     assert "ft_noise" in capsys.readouterr().out
+    # --report re-reads the run without playing it: the same outcome, the fault checked
+    (tmp_path / "empty").mkdir()
+    read = main(
+        ["--faults", "ft_noise,ft_bias", "--report", str(tmp_path / "empty"), str(tmp_path)]
+    )
+    row = read["results"]["ft_noise"]
+    assert {k: row[k] for k in second["results"]["ft_noise"]} == second["results"]["ft_noise"]
+    assert "stored_fault" not in row  # the run's fault is the suite's
+    metrics = json.loads((tmp_path / "ft_noise" / "metrics.json").read_text())
+    again = RunResult.from_dict(metrics)  # what --report reads
+    assert json.loads(to_json(again.to_dict())) == metrics
+    assert math.isnan(again.reaction_latency_ms["p50"])  # written as null, read as NaN
+    assert row["seeds"] == [2000, 2001] and read["absent"] == ["ft_bias"]
+    assert "ft_bias                no run" in capsys.readouterr().out
+    other = tmp_path / "other"
+    shutil.copytree(tmp_path / "ft_noise", other / "ft_bias")  # ft_noise's run, as ft_bias's
+    wrong = main(["--faults", "ft_bias", "--report", str(tmp_path), str(other)])
+    assert not wrong["results"]["ft_bias"]["passed"]
+    assert wrong["results"]["ft_bias"]["stored_fault"]["kind"] == "ft_noise"
