@@ -118,13 +118,21 @@ def exercised(events: Path, episodes: set[int] | None = None) -> int:
     )
 
 
-def _stored_fault(run: Path) -> dict[str, Any] | None:
-    """The fault a run was made with (its ``scenario.toml``), or None if it has not one."""
+def _stored_scenario(run: Path) -> tuple[str | None, dict[str, Any] | None]:
+    """The scenario's name and the one fault a run was made with (its ``scenario.toml``)."""
     path = run / "scenario.toml"
     if not path.is_file():
-        return None
-    faults = tomllib.loads(path.read_text(encoding="utf-8")).get("faults", [])
-    return dict(faults[0]) if len(faults) == 1 else None
+        return None, None
+    stored = tomllib.loads(path.read_text(encoding="utf-8"))
+    faults = stored.get("faults", [])
+    return stored.get("name"), dict(faults[0]) if len(faults) == 1 else None
+
+
+def _same_fault(stored: dict[str, Any] | None, table: dict[str, Any]) -> bool:
+    try:
+        return stored is not None and FaultSpec(**stored) == FaultSpec(**table)
+    except (TypeError, ValueError):  # a key or a value this version refuses (ConfigError)
+        return False
 
 
 def report(name: str, dirs: list[Path]) -> dict[str, Any] | None:
@@ -150,8 +158,8 @@ def report(name: str, dirs: list[Path]) -> dict[str, Any] | None:
     lines = run_dir / "episodes.jsonl"
     if lines.is_file():  # the commits the episodes were played on (runs since session 11)
         out["code"] = sorted({str(e["code"]) for e in read_events(lines) if "code" in e})
-    stored = _stored_fault(run_dir)
-    if stored is None or FaultSpec(**stored) != FaultSpec(**table):
+    out["scenario"], stored = _stored_scenario(run_dir)
+    if not _same_fault(stored, table):
         out["stored_fault"] = stored
         out["passed"] = False
     return out
@@ -273,10 +281,18 @@ def main(argv: list[str] | None = None) -> dict[str, Any]:
     return _print_report(about, results)
 
 
+def _provenance(row: dict[str, Any]) -> str:
+    """A reported run's scenario and commits, for the table ("" for a run just played)."""
+    if "scenario" not in row:
+        return ""
+    codes = ", ".join(row.get("code", []))
+    return f"  ({row['scenario']}: {codes})" if codes else f"  ({row['scenario']})"
+
+
 def _print_report(about: dict[str, Any], results: dict[str, Any]) -> dict[str, Any]:
     """Print the report as JSON, then the table; return it."""
-    report = {**about, "results": results}
-    print(json.dumps(report, indent=2, default=str))
+    printed = {**about, "results": results}
+    print(json.dumps(printed, indent=2, default=str))
     header = f"{'fault':22s} {'expect':8s} {'success':>7s} {'stops':>5s} {'crash':>5s} "
     header += f"{'viol':>4s} {'crush':>5s} {'hit':>5s}  detections → pass"
     print(header)
@@ -289,14 +305,13 @@ def _print_report(about: dict[str, Any], results: dict[str, Any]) -> dict[str, A
             f"{name:22s} {r['expectation']:8s} {r['success']:7.2f} {r['safe_stops']:5d} "
             f"{r['crashes']:5d} {r['safety_violations']:4d} {r['damaged']:5d} "
             f"{r['exercised']:2d}/{r['episodes']:<2d}  "
-            f"{detections} → {'PASS' if r['passed'] else 'FAIL'}"
-            + (f"  ({', '.join(r['code'])})" if r.get("code") else "")
+            f"{detections} → {'PASS' if r['passed'] else 'FAIL'}" + _provenance(r)
         )
         if "stored_fault" in r:
             print(f"{'':22s} run made with {r['stored_fault']}, not the suite's {r['fault']}")
     for name in about.get("absent", []):
         print(f"{name:22s} no run")
-    return report
+    return printed
 
 
 if __name__ == "__main__":

@@ -722,6 +722,7 @@ def test_the_suite_resumes_where_it_stopped(tmp_path, capsys):
     row = read["results"]["ft_noise"]
     assert {k: row[k] for k in second["results"]["ft_noise"]} == second["results"]["ft_noise"]
     assert "stored_fault" not in row  # the run's fault is the suite's
+    assert row["scenario"] == load_scenario(BRIEF).name
     metrics = json.loads((tmp_path / "ft_noise" / "metrics.json").read_text())
     again = RunResult.from_dict(metrics)  # what --report reads
     assert json.loads(to_json(again.to_dict())) == metrics
